@@ -1,0 +1,1 @@
+"""Decentralised MPC of uav_tactics: formation, encirclement and smooth switching."""

@@ -1,0 +1,1 @@
+"""Tactic decision of uav_tactics: fuzzy controller, fuzzy Q-learning, target packets."""

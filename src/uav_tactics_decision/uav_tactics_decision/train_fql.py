@@ -1,0 +1,13 @@
+"""train_fql (not implemented yet: issue 4)."""
+
+import sys
+
+
+def main(args: list[str] | None = None) -> int:
+    """Say that this executable is not implemented yet and exit with status 2."""
+    print('train_fql is not implemented yet (issue 4)', file=sys.stderr)
+    return 2
+
+
+if __name__ == '__main__':
+    sys.exit(main())
