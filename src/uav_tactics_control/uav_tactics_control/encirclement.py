@@ -1,0 +1,374 @@
+"""
+Encirclement: polar state, feedback linearisation (SPEC §3) and the LMPC (§4, S-14).
+
+The LMPC acts on the feedback-linearised polar model (S-13, a double integrator per channel) with
+``u = [u1, u2] = [r'', phi'']``. Decision variables: ``z = [u(0), ..., u(M-1), s_1, ..., s_M]``
+with hard
+input bounds and one slack per step for the soft constraints on r, r' and phi'.
+"""
+
+from dataclasses import dataclass
+import math
+
+import numpy as np
+import numpy.typing as npt
+
+from uav_tactics_control.model import PlantModel
+from uav_tactics_control.qp import DenseQp, QpResult
+
+FloatArray = npt.NDArray[np.float64]
+
+TWO_PI = 2.0 * math.pi
+
+
+def polar_state(x: float, y: float, vx: float, vy: float, xo: float, yo: float, vxo: float,
+                vyo: float, r_min_m: float = 0.05) -> tuple[float, float, float, float]:
+    """
+    Return (r, phi, r_dot, phi_dot) of a UAV relative to a target (SPEC §3.1).
+
+    ``phi`` is in [0, 2 pi); ``phi_dot`` uses ``max(r, r_min_m)``.
+
+    Parameters
+    ----------
+    x, y, vx, vy : float
+        UAV position [m] and velocity [m/s].
+    xo, yo, vxo, vyo : float
+        Target position [m] and velocity [m/s].
+    r_min_m : float
+        Guard radius [m].
+
+    Returns
+    -------
+    tuple of float
+        r [m], phi [rad], r_dot [m/s], phi_dot [rad/s].
+
+    """
+    dx = x - xo
+    dy = y - yo
+    r = math.hypot(dx, dy)
+    if r > 1e-9:
+        c = dx / r
+        s = dy / r
+    else:
+        c, s = 1.0, 0.0
+    dvx = vx - vxo
+    dvy = vy - vyo
+    r_dot = c * dvx + s * dvy
+    phi_dot = (-s * dvx + c * dvy) / max(r, r_min_m)
+    phi = math.atan2(s, c) % TWO_PI
+    return r, phi, r_dot, phi_dot
+
+
+def fl_setpoint(model: PlantModel, x: float, y: float, vx: float, vy: float, xo: float,
+                yo: float, vxo: float, vyo: float, u1: float, u2: float,
+                r_min_m: float = 0.05) -> tuple[float, float]:
+    """
+    Evaluate the feedback linearisation S-12 (matrix form S-11) for a constant-velocity target.
+
+    Parameters
+    ----------
+    model : PlantModel
+        The identified model (a, b, k per axis).
+    x, y, vx, vy : float
+        UAV state [m, m/s].
+    xo, yo, vxo, vyo : float
+        Target state [m, m/s] (its acceleration is taken as zero).
+    u1, u2 : float
+        Desired r'' [m/s^2] and phi'' [rad/s^2].
+    r_min_m : float
+        r_eff = max(r, r_min_m) guard [m].
+
+    Returns
+    -------
+    tuple of float
+        (X_d, Y_d) [m].
+
+    """
+    dx = x - xo
+    dy = y - yo
+    r = math.hypot(dx, dy)
+    if r > 1e-9:
+        c = dx / r
+        s = dy / r
+    else:
+        c, s = 1.0, 0.0
+    r = max(r, r_min_m)
+    dvx = vx - vxo
+    dvy = vy - vyo
+    r_dot = c * dvx + s * dvy
+    phi_dot = (-s * dvx + c * dvy) / r
+    radial = u1 - r * phi_dot * phi_dot
+    tangential = r * u2 + 2.0 * r_dot * phi_dot
+    x_d = (model.a_x * x + model.b_x * vx + c * radial - s * tangential) / model.k_x
+    y_d = (model.a_y * y + model.b_y * vy + s * radial + c * tangential) / model.k_y
+    return x_d, y_d
+
+
+def polar_acceleration(model: PlantModel, x: float, y: float, vx: float, vy: float, xo: float,
+                       yo: float, vxo: float, vyo: float, x_d: float, y_d: float,
+                       r_min_m: float = 0.05) -> tuple[float, float]:
+    """
+    Return (r'', phi'') = G [X_d, Y_d] + F produced by a set-point (bumpless init).
+
+    Parameters
+    ----------
+    model : PlantModel
+        The model.
+    x, y, vx, vy, xo, yo, vxo, vyo : float
+        UAV and target states [m, m/s].
+    x_d, y_d : float
+        Set-point [m].
+    r_min_m : float
+        Guard radius [m].
+
+    Returns
+    -------
+    tuple of float
+        r'' [m/s^2], phi'' [rad/s^2].
+
+    """
+    dx = x - xo
+    dy = y - yo
+    r = math.hypot(dx, dy)
+    if r > 1e-9:
+        c = dx / r
+        s = dy / r
+    else:
+        c, s = 1.0, 0.0
+    r = max(r, r_min_m)
+    dvx = vx - vxo
+    dvy = vy - vyo
+    r_dot = c * dvx + s * dvy
+    phi_dot = (-s * dvx + c * dvy) / r
+    ax = -model.a_x * x - model.b_x * vx + model.k_x * x_d
+    ay = -model.a_y * y - model.b_y * vy + model.k_y * y_d
+    r_dd = r * phi_dot * phi_dot + c * ax + s * ay
+    phi_dd = -2.0 * r_dot * phi_dot / r + (-s * ax + c * ay) / r
+    return r_dd, phi_dd
+
+
+@dataclass
+class EncirclementSolution:
+    """
+    Result of one encirclement LMPC step.
+
+    Attributes
+    ----------
+    qp : QpResult
+        Solver outcome.
+    input_u : ndarray
+        (2,) first input (u1 [m/s^2], u2 [rad/s^2]).
+    plan : ndarray
+        (M, 2) planned inputs.
+    cost : float
+        Full objective J of S-14 incl. constants and slack penalties (NaN on failure).
+
+    """
+
+    qp: QpResult
+    input_u: FloatArray
+    plan: FloatArray
+    cost: float
+
+
+class EncirclementMpc:
+    """
+    Condensed encirclement LMPC (S-14) for one UAV, set up once (QPs without / with neighbours).
+
+    Parameters
+    ----------
+    dt_s : float
+        MPC sample time delta [s].
+    horizon : int
+        M.
+    alpha_r, beta, rho, zeta : float
+        Weights of (14a)-(14c).
+    r_u_diag, r_delta_diag : tuple
+        R_u and R_Delta diagonals (2 each).
+    u_max : tuple
+        (|u1| max [m/s^2], |u2| max [rad/s^2]), hard.
+    r_min_m, r_max_m : float
+        Soft radius bounds [m].
+    r_dot_max_mps : float
+        Soft |r'| bound [m/s].
+    slack_weight : float
+        Quadratic slack weight.
+    solver : str
+        'daqp' or 'osqp'.
+    osqp_settings : dict | None
+        OSQP settings.
+
+    """
+
+    def __init__(self, dt_s: float, horizon: int, alpha_r: float, beta: float, rho: float,
+                 zeta: float, r_u_diag: tuple[float, float], r_delta_diag: tuple[float, float],
+                 u_max: tuple[float, float], r_min_m: float, r_max_m: float,
+                 r_dot_max_mps: float, slack_weight: float, solver: str = 'daqp',
+                 osqp_settings: dict | None = None) -> None:
+        m = horizon
+        d = dt_s
+        self.horizon = m
+        self.dt_s = d
+        self.r_min_m = r_min_m
+        self.r_max_m = r_max_m
+        self.r_dot_max_mps = r_dot_max_mps
+        n_u = 2 * m
+        n = n_u + m
+        # Forced responses: pos(j) = sum_{m<j} (j - m - 1/2) d^2 u(m), vel(j) = d sum_{m<j} u(m).
+        pos = np.zeros((m, m))
+        vel = np.zeros((m, m))
+        for j in range(1, m + 1):
+            for k in range(j):
+                pos[j - 1, k] = (j - k - 0.5) * d * d
+                vel[j - 1, k] = d
+        c_r = np.zeros((m, n_u))
+        c_rd = np.zeros((m, n_u))
+        c_psi = np.zeros((m, n_u))
+        c_w = np.zeros((m, n_u))
+        c_r[:, 0::2] = pos
+        c_rd[:, 0::2] = vel
+        c_psi[:, 1::2] = pos
+        c_w[:, 1::2] = vel
+        # theta = [r0 - R_D, rd0, w0, w_Di, lag_err, lead_err, w_D, up1, up2, r0]
+        self._n_theta = 10
+        jd = np.arange(1, m + 1) * d
+        cy = np.zeros((4 * m, n_u))
+        dy = np.zeros((4 * m, self._n_theta))
+        cy[0::4] = c_r
+        cy[1::4] = c_w
+        cy[2::4] = c_psi
+        cy[3::4] = -c_psi
+        dy[0::4, 0] = 1.0
+        dy[0::4, 1] = jd
+        dy[1::4, 2] = 1.0
+        dy[1::4, 3] = -1.0
+        dy[2::4, 4] = 1.0
+        dy[2::4, 2] = jd
+        dy[2::4, 6] = -jd
+        dy[3::4, 5] = 1.0
+        dy[3::4, 6] = jd
+        dy[3::4, 2] = -jd
+        diff = np.eye(n_u) - np.eye(n_u, k=-2)
+        e0 = np.zeros((n_u, self._n_theta))
+        e0[0, 7] = 1.0
+        e0[1, 8] = 1.0
+        r_u = np.tile(np.asarray(r_u_diag, dtype=float), m)
+        r_d = np.tile(np.asarray(r_delta_diag, dtype=float), m)
+        self._dy = dy
+        self._r_delta0 = np.asarray(r_delta_diag, dtype=float)
+        # Free responses for the constraints: r (M), r_dot (M), phi_dot (M).
+        free = np.zeros((3 * m, self._n_theta))
+        free[0:m, 9] = 1.0
+        free[0:m, 1] = jd
+        free[m:2 * m, 1] = 1.0
+        free[2 * m:3 * m, 2] = 1.0
+        a = np.zeros((6 * m, n))
+        eye_m = np.eye(m)
+        for block, (rows, sign) in enumerate(((c_r, -1.0), (c_r, 1.0), (c_rd, -1.0),
+                                              (c_rd, 1.0), (c_w, -1.0), (c_w, 1.0))):
+            a[block * m:(block + 1) * m, :n_u] = rows
+            a[block * m:(block + 1) * m, n_u:] = sign * eye_m
+        self._qps: dict[bool, DenseQp] = {}
+        self._maps: dict[bool, FloatArray] = {}
+        self._weights: dict[bool, FloatArray] = {}
+        for team in (False, True):
+            w = np.tile([alpha_r, beta, rho if team else 0.0, zeta if team else 0.0], m)
+            hessian = np.zeros((n, n))
+            hessian[:n_u, :n_u] = 2.0 * (cy.T @ (w[:, None] * cy) + np.diag(r_u)
+                                         + diff.T @ (r_d[:, None] * diff))
+            hessian[n_u:, n_u:] = 2.0 * slack_weight * eye_m
+            hessian = 0.5 * (hessian + hessian.T)
+            f_map = 2.0 * (cy.T @ (w[:, None] * dy) - diff.T @ (r_d[:, None] * e0))
+            qp = DenseQp(hessian, a, solver, osqp_settings)
+            qp.lower[0:n_u:2] = -u_max[0]
+            qp.upper[0:n_u:2] = u_max[0]
+            qp.lower[1:n_u:2] = -u_max[1]
+            qp.upper[1:n_u:2] = u_max[1]
+            qp.lower[n_u:n] = 0.0
+            qp.upper[n_u:n] = np.inf
+            for block in range(6):
+                rows = slice(n + block * m, n + (block + 1) * m)
+                if block % 2 == 0:
+                    qp.lower[rows] = -np.inf
+                else:
+                    qp.upper[rows] = np.inf
+            self._qps[team] = qp
+            # Stacked map from theta: [f_u (2M), y0 (4M), free (3M)].
+            self._maps[team] = np.vstack([f_map, dy, free])
+            self._weights[team] = w
+        self._theta = np.zeros(self._n_theta)
+        self._n = n
+        self._n_u = n_u
+
+    def qp(self, team: bool) -> DenseQp:
+        """Return the QP used without (False) or with (True) neighbours."""
+        return self._qps[team]
+
+    def solve(self, r0: float, r_dot0: float, phi_dot0: float, phi_dot_di: float,
+              phi_dot_d: float, radius_d_m: float, gap_lag_err: float, gap_lead_err: float,
+              u_prev: FloatArray, phi_dot_max: float, team: bool) -> EncirclementSolution:
+        """
+        Solve one step of S-14.
+
+        Parameters
+        ----------
+        r0, r_dot0, phi_dot0 : float
+            Current polar state [m, m/s, rad/s] (phi is set to 0 in the prediction, SPEC §4.1).
+        phi_dot_di : float
+            Adaptive desired angular speed S-20 [rad/s].
+        phi_dot_d : float
+            Common desired angular speed (lead/lag prediction) [rad/s].
+        radius_d_m : float
+            R_D [m].
+        gap_lag_err, gap_lead_err : float
+            Delta phi_lag - 2 pi / N_e and Delta phi_lead - 2 pi / N_e [rad] (ignored without
+            team).
+        u_prev : ndarray
+            (2,) u(k-1).
+        phi_dot_max : float
+            Soft |phi'| bound [rad/s] (the smaller of the paper's 0.5 and the speed limit over r).
+        team : bool
+            True when N_e >= 2 (J2, J3 active).
+
+        Returns
+        -------
+        EncirclementSolution
+            First input, plan and the full cost.
+
+        """
+        m = self.horizon
+        n = self._n
+        n_u = self._n_u
+        theta = self._theta
+        theta[0] = r0 - radius_d_m
+        theta[1] = r_dot0
+        theta[2] = phi_dot0
+        theta[3] = phi_dot_di
+        theta[4] = gap_lag_err if team else 0.0
+        theta[5] = gap_lead_err if team else 0.0
+        theta[6] = phi_dot_d
+        theta[7] = u_prev[0]
+        theta[8] = u_prev[1]
+        theta[9] = r0
+        out = self._maps[team] @ theta
+        qp = self._qps[team]
+        qp.f[:n_u] = out[0:n_u]
+        y0 = out[n_u:6 * m]
+        constant = float(np.dot(y0 * self._weights[team], y0)
+                         + np.dot(self._r_delta0 * u_prev, u_prev))
+        free = out[6 * m:9 * m]
+        lo = qp.lower
+        hi = qp.upper
+        np.subtract(self.r_max_m, free[0:m], out=hi[n:n + m])
+        np.subtract(self.r_min_m, free[0:m], out=lo[n + m:n + 2 * m])
+        np.subtract(self.r_dot_max_mps, free[m:2 * m], out=hi[n + 2 * m:n + 3 * m])
+        np.subtract(-self.r_dot_max_mps, free[m:2 * m], out=lo[n + 3 * m:n + 4 * m])
+        np.subtract(phi_dot_max, free[2 * m:3 * m], out=hi[n + 4 * m:n + 5 * m])
+        np.subtract(-phi_dot_max, free[2 * m:3 * m], out=lo[n + 5 * m:n + 6 * m])
+        result = qp.solve()
+        if result.ok:
+            plan = result.z[:n_u].reshape(m, 2)
+            cost = max(result.objective + constant, 0.0)
+            return EncirclementSolution(result, plan[0].copy(), plan.copy(), cost)
+        return EncirclementSolution(result, np.asarray(u_prev, dtype=float).copy(),
+                                    np.tile(u_prev, (m, 1)), float('nan'))

@@ -1,0 +1,301 @@
+"""
+Formation LMPC (SPEC §2, S-2..S-4, §9 "Formation roles", "Separation") as a condensed QP.
+
+Decision variables: ``z = [du(0), ..., du(M-1), s_1, ..., s_M]``: the UAV's own input increments
+(the
+set-point moves) and one slack per step for the soft state constraints (speed, separation). The
+error
+state is ``Z = x_i - x_ref`` where ``x_ref`` is the reference UAV's state (its input held at the
+feed-forward estimate ``u_j``) or the virtual leader's slot trajectory (chain head, ``u_j = 0``).
+"""
+
+from dataclasses import dataclass
+import math
+
+import numpy as np
+import numpy.typing as npt
+
+from uav_tactics_control.model import PlantModel
+from uav_tactics_control.qp import DenseQp, QpResult
+
+FloatArray = npt.NDArray[np.float64]
+
+# Speed limit: |d_k . v| <= v_max for four directions 0, 45, 90, 135 deg (an octagon whose apothem
+# is
+# v_max; its corners are 8 % outside the circle, the inner-loop governor takes care of those).
+_SPEED_DIRECTIONS = np.array([[1.0, 0.0], [math.sqrt(0.5), math.sqrt(0.5)], [0.0, 1.0],
+                              [-math.sqrt(0.5), math.sqrt(0.5)]])
+
+
+def prediction_matrices(ad: FloatArray, bd: FloatArray, horizon: int
+                        ) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """
+    Return (Phi, Gamma, Gamma1) with X = Phi x0 + Gamma U + Gamma1 u_hold over l = 1..M.
+
+    Parameters
+    ----------
+    ad, bd : ndarray
+        (nx, nx) and (nx, nu) discrete model.
+    horizon : int
+        M.
+
+    Returns
+    -------
+    tuple of ndarray
+        Phi (M nx, nx), Gamma (M nx, M nu) and Gamma1 (M nx, nu), Gamma1 = Gamma @ tile(I).
+
+    """
+    nx, nu = bd.shape
+    phi = np.zeros((horizon * nx, nx))
+    gamma = np.zeros((horizon * nx, horizon * nu))
+    power = np.eye(nx)
+    powers = []
+    for _ in range(horizon):
+        powers.append(power)
+        power = ad @ power
+    for step in range(1, horizon + 1):
+        phi[(step - 1) * nx:step * nx] = powers[step] if step < horizon else powers[-1] @ ad
+        for m in range(step):
+            gamma[(step - 1) * nx:step * nx, m * nu:(m + 1) * nu] = powers[step - 1 - m] @ bd
+    gamma1 = gamma @ np.tile(np.eye(nu), (horizon, 1))
+    return phi, gamma, gamma1
+
+
+@dataclass
+class FormationSolution:
+    """
+    Result of one formation LMPC step.
+
+    Attributes
+    ----------
+    qp : QpResult
+        Solver outcome.
+    input_m : ndarray
+        (2,) first set-point u(k) [m] (u_prev when the solve failed).
+    plan_m : ndarray
+        (M, 2) planned set-points (valid when ``qp.ok``).
+    cost : float
+        The full objective J of S-4 with the slack penalty (NaN when the solve failed).
+
+    """
+
+    qp: QpResult
+    input_m: FloatArray
+    plan_m: FloatArray
+    cost: float
+
+
+class FormationMpc:
+    """
+    Condensed formation LMPC for one UAV, set up once; ``solve`` updates the vectors only.
+
+    Parameters
+    ----------
+    model : PlantModel
+        The controller's plant model.
+    dt_s : float
+        MPC sample time delta [s].
+    horizon : int
+        M.
+    q_diag : tuple
+        Q = diag (4) on the error [Ex, Ey, dEx, dEy].
+    r_diag : tuple
+        R = diag (2) on the input increments.
+    slack_weight : float
+        Quadratic weight of each step's slack.
+    setpoint_box_xy : tuple
+        ((xmin, xmax), (ymin, ymax)) hard bounds on the set-points [m].
+    max_speed_mps : float
+        Soft bound on the predicted speed (octagon) [m/s].
+    separation_m : float
+        Soft minimum distance to nearby encircling UAVs (half-plane) [m].
+    max_separation_peers : int
+        Number of encircling UAVs the QP has rows for.
+    solver : str
+        'daqp' or 'osqp'.
+    osqp_settings : dict | None
+        OSQP settings.
+
+    """
+
+    def __init__(self, model: PlantModel, dt_s: float, horizon: int,
+                 q_diag: tuple[float, ...], r_diag: tuple[float, ...], slack_weight: float,
+                 setpoint_box_xy: tuple[tuple[float, float], tuple[float, float]],
+                 max_speed_mps: float, separation_m: float, max_separation_peers: int,
+                 solver: str = 'daqp', osqp_settings: dict | None = None) -> None:
+        m = horizon
+        self.horizon = m
+        self.dt_s = dt_s
+        self.max_speed_mps = max_speed_mps
+        self.separation_m = separation_m
+        self.max_peers = max_separation_peers
+        ad, bd = model.discretize(dt_s)
+        phi, gamma, gamma1 = prediction_matrices(ad, bd, m)
+        lower_tri = np.kron(np.tril(np.ones((m, m))), np.eye(2))
+        s_mat = gamma @ lower_tri
+        q_bar = np.tile(np.asarray(q_diag, dtype=float), m)
+        r_bar = np.tile(np.asarray(r_diag, dtype=float), m)
+        n_u = 2 * m
+        n = n_u + m
+        hessian = np.zeros((n, n))
+        hessian[:n_u, :n_u] = 2.0 * (s_mat.T @ (q_bar[:, None] * s_mat) + np.diag(r_bar))
+        hessian[n_u:, n_u:] = 2.0 * slack_weight * np.eye(m)
+        hessian = 0.5 * (hessian + hessian.T)
+        self._q_bar = q_bar
+        # Parameter vector theta = [Z0 (4), du0 (2), rvec (4M), x_abs (4), u_abs (2)].
+        self._n_theta = 4 + 2 + 4 * m + 4 + 2
+        e_map = np.hstack([phi, gamma1, -np.eye(4 * m)])  # e = free error trajectory
+        free_abs = np.hstack([phi, gamma1])  # own absolute free trajectory from [x_abs, u_abs]
+        vel_rows = np.zeros((4 * m, 4 * m))
+        pos_rows = np.zeros((2 * m, 4 * m))
+        for step in range(m):
+            vel_rows[4 * step:4 * step + 4, 4 * step + 2:4 * step + 4] = _SPEED_DIRECTIONS
+            pos_rows[2 * step:2 * step + 2, 4 * step:4 * step + 2] = np.eye(2)
+        speed_s = vel_rows @ s_mat  # (4M, 2M) projections of the forced velocities
+        pos_s = pos_rows @ s_mat  # (2M, 2M) forced positions
+        # Stacked affine map from theta: [f_u (2M), e (4M), -tile(u_abs) (2M), speed free (4M),
+        # position free (2M)].
+        i_abs = 6 + 4 * m
+        big = np.zeros((14 * m, self._n_theta))
+        big[0:n_u, 0:i_abs] = 2.0 * s_mat.T @ (q_bar[:, None] * e_map)
+        big[n_u:n_u + 4 * m, 0:i_abs] = e_map
+        big[6 * m:8 * m, i_abs + 4:i_abs + 6] = -np.tile(np.eye(2), (m, 1))
+        big[8 * m:12 * m, i_abs:i_abs + 6] = vel_rows @ free_abs
+        big[12 * m:14 * m, i_abs:i_abs + 6] = pos_rows @ free_abs
+        self._big = big
+        self._out = np.zeros(14 * m)
+        self._theta = np.zeros(self._n_theta)
+        # General constraints: box (2M), speed upper (4M), speed lower (4M), separation (K M).
+        k_rows = max_separation_peers * m
+        n_rows = 2 * m + 8 * m + k_rows
+        a = np.zeros((n_rows, n))
+        a[0:n_u, :n_u] = lower_tri
+        slack_of_speed = np.kron(np.eye(m), np.ones((4, 1)))
+        a[n_u:6 * m, :n_u] = speed_s
+        a[n_u:6 * m, n_u:] = -slack_of_speed
+        a[6 * m:10 * m, :n_u] = speed_s
+        a[6 * m:10 * m, n_u:] = slack_of_speed
+        mask = a != 0.0
+        self._sep_row0 = 10 * m
+        self._pos_s = pos_s
+        for peer in range(max_separation_peers):
+            rows = slice(10 * m + peer * m, 10 * m + (peer + 1) * m)
+            a[rows, n_u:] = np.eye(m)
+            for step in range(m):
+                mask[10 * m + peer * m + step, :2 * (step + 1)] = True
+            mask[rows, n_u:] = np.eye(m, dtype=bool)
+        self._a = a
+        self._qp = DenseQp(hessian, a, solver, osqp_settings, matrix_mask=mask)
+        (xlo, xhi), (ylo, yhi) = setpoint_box_xy
+        self._box_lo = np.tile([xlo, ylo], m)
+        self._box_hi = np.tile([xhi, yhi], m)
+        self._lower_tri = lower_tri
+        self._sep_active = 0
+        qp = self._qp
+        qp.lower[:n_u] = -np.inf
+        qp.upper[:n_u] = np.inf
+        qp.lower[n_u:n] = 0.0
+        qp.upper[n_u:n] = np.inf
+        qp.lower[n + n_u:n + 6 * m] = -np.inf
+        qp.upper[n + 6 * m:n + 10 * m] = np.inf
+        qp.lower[n + 10 * m:] = -np.inf
+        qp.upper[n + 10 * m:] = np.inf
+        self._n = n
+        self._n_u = n_u
+
+    @property
+    def qp(self) -> DenseQp:
+        """Return the underlying QP (for benchmarks and tests)."""
+        return self._qp
+
+    def solve(self, error_state: FloatArray, input_offset_m: FloatArray, reference: FloatArray,
+              own_state: FloatArray, u_prev_m: FloatArray,
+              encirclers: list[tuple[FloatArray, FloatArray]] | None = None
+              ) -> FormationSolution:
+        """
+        Solve one step.
+
+        Parameters
+        ----------
+        error_state : ndarray
+            (4,) Z0: own state minus the reference UAV's state (follower) or own state (chain
+            head).
+        input_offset_m : ndarray
+            (2,) u_prev - u_j (follower) or u_prev (chain head) [m].
+        reference : ndarray
+            (M, 4) desired Z over l = 1..M: [D, 0, 0] (follower) or [p_v + o_i, v_v] (chain head).
+        own_state : ndarray
+            (4,) own absolute state [x, y, vx, vy].
+        u_prev_m : ndarray
+            (2,) own previous set-point u(k-1) [m].
+        encirclers : list | None
+            (position (2,), velocity (2,)) of encircling UAVs to keep ``separation_m`` from.
+
+        Returns
+        -------
+        FormationSolution
+            The first input, the plan and the full cost.
+
+        """
+        m = self.horizon
+        n = self._n
+        n_u = self._n_u
+        theta = self._theta
+        theta[0:4] = error_state
+        theta[4:6] = input_offset_m
+        theta[6:6 + 4 * m] = reference.reshape(-1)
+        theta[6 + 4 * m:10 + 4 * m] = own_state
+        theta[10 + 4 * m:12 + 4 * m] = u_prev_m
+        out = np.dot(self._big, theta, out=self._out)
+        qp = self._qp
+        qp.f[:n_u] = out[0:n_u]
+        e = out[n_u:6 * m]
+        constant = float(np.dot(e * self._q_bar, e))
+        neg_u = out[6 * m:8 * m]
+        qp.lower[n:n + n_u] = self._box_lo + neg_u
+        qp.upper[n:n + n_u] = self._box_hi + neg_u
+        speed_free = out[8 * m:12 * m]
+        np.subtract(self.max_speed_mps, speed_free, out=qp.upper[n + n_u:n + 6 * m])
+        np.subtract(-self.max_speed_mps, speed_free, out=qp.lower[n + 6 * m:n + 10 * m])
+        count = 0 if not encirclers else min(len(encirclers), self.max_peers)
+        if count or self._sep_active:
+            self._set_separation(encirclers[:count] if count else [], out[12 * m:14 * m])
+        result = qp.solve()
+        if result.ok:
+            z = result.z
+            plan = (self._lower_tri @ z[:n_u] + np.tile(u_prev_m, m)).reshape(m, 2)
+            cost = max(result.objective + constant, 0.0)
+            return FormationSolution(result, plan[0].copy(), plan, cost)
+        return FormationSolution(result, np.array(u_prev_m, dtype=float),
+                                 np.tile(u_prev_m, (m, 1)), float('nan'))
+
+    def _set_separation(self, encirclers: list[tuple[FloatArray, FloatArray]],
+                        pos_free: FloatArray) -> None:
+        m = self.horizon
+        n = self._n
+        n_u = self._n_u
+        qp = self._qp
+        a = self._a
+        own = pos_free[0:2]
+        for peer in range(self.max_peers):
+            row0 = self._sep_row0 + peer * m
+            if peer < len(encirclers):
+                pos, vel = encirclers[peer]
+                pos = np.asarray(pos, dtype=float)
+                vel = np.zeros(2) if vel is None else np.asarray(vel, dtype=float)
+                # Linearise about the current geometry: the normal points from the encircler to us.
+                delta = own - pos
+                dist = math.hypot(delta[0], delta[1])
+                normal = delta / dist if dist > 1e-6 else np.array([1.0, 0.0])
+                steps = np.arange(1, m + 1) * self.dt_s
+                peer_traj = pos[None, :] + steps[:, None] * vel[None, :]
+                free = pos_free.reshape(m, 2)
+                a[row0:row0 + m, :n_u] = np.einsum('j,ljk->lk', normal,
+                                                   self._pos_s.reshape(m, 2, n_u))
+                qp.lower[n + row0:n + row0 + m] = (self.separation_m
+                                                   + (peer_traj - free) @ normal)
+            else:
+                a[row0:row0 + m, :n_u] = 0.0
+                qp.lower[n + row0:n + row0 + m] = -np.inf
+        qp.update_constraints(a)
+        self._sep_active = len(encirclers)
