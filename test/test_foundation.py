@@ -200,5 +200,7 @@ def test_network_namespace_has_only_loopback_when_the_test_command_says_so() -> 
     mode = os.environ.get('UAV_TACTICS_NETWORK_MODE')
     if mode != 'netns':
         pytest.skip(f'network mode is {mode!r}: only the netns mode has a namespace to check')
-    interfaces = sorted(os.listdir('/sys/class/net'))
+    # /proc/net/dev is per network namespace (sysfs would still show the host's interfaces).
+    lines = Path('/proc/net/dev').read_text(encoding='utf-8').splitlines()[2:]
+    interfaces = sorted(line.split(':')[0].strip() for line in lines)
     assert interfaces == ['lo'], f'the test namespace has interfaces {interfaces}'
