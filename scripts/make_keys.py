@@ -2,9 +2,9 @@
 """
 Make the key file that authenticates target packets (HMAC-SHA256, issue 7).
 
-Usage: scripts/make_keys.py --uavs 3 [--out config/keys/lab_keys.yaml]. The file gets mode 0600 and must be
-copied, with the same mode, to every computer that runs a UAV's decision node. Never commit a real lab's
-key file.
+Usage: scripts/make_keys.py --uavs 3 [--out config/keys/lab_keys.yaml]. The file gets mode 0600
+and must be copied, with the same mode, to every computer that runs a UAV's decision node. Never
+commit a real lab's key file.
 """
 
 import argparse
