@@ -2,29 +2,26 @@
 Per-UAV controller facade: roles, formation LMPC, encirclement FL + LMPC, blend and inner loop.
 
 The same ``UavControlCore`` is used by the ROS node (``mpc_node``), the closed-loop simulator
-(``closed_loop``) and the fuzzy Q-learning trainer. Call ``mpc_tick`` every MPC tick
-(``mpc_dt_s``) and
-``inner_tick`` every inner-loop tick (``inner_rate_hz``); the latter always returns a finite
-set-point
-inside the mission's set-point box.
+(``closed_loop``) and the fuzzy Q-learning trainer. Call ``mpc_tick`` every MPC tick (``mpc_dt_s``)
+and ``inner_tick`` every inner-loop tick (``inner_rate_hz``); the latter always returns a finite
+set-point inside the mission's set-point box.
 
 Choices where SPEC leaves one open (all documented at their place):
-- the reference UAV is predicted in steady translation (its feed-forward input u_j = (a p_j + b
-v_j) / k
-  along its measured velocity, SPEC §9);
+- the reference UAV is predicted in steady formation: its measured state carried along the virtual
+  leader's path (on a straight leg, the motion its feed-forward u_j = (a p_j + b v_j) / k gives,
+  SPEC §9);
+- hard bounds on the set-point increments (formation, per axis) and on the polar input rates
+  (encirclement, scaled by 1 / r) keep every MPC tick's set-point step small (S6);
 - lead/lag are found by sorting the encircling UAVs by their polar angle each MPC tick (SPEC §4.1,
-robust
-  alternative); N_e = 1 sets rho = zeta = 0;
+  robust alternative); N_e = 1 sets rho = zeta = 0;
 - the speed limit is a soft octagon constraint in the formation LMPC, a soft |phi'| <= v_max / r
-bound in
-  the encirclement LMPC and a continuous speed governor on every set-point of the inner loop;
+  bound in the encirclement LMPC and a continuous speed governor on every set-point of the inner
+  loop;
 - on a solver failure the formation uses the rest of its last plan (then holds u(k-1)); the
-encirclement
-  uses the rest of its last plan, then a saturated PD law on (r, phi') (always bounded, never
-  raises);
+  encirclement uses the rest of its last plan, then a saturated PD law on (r, phi') (always
+  bounded, never raises);
 - a UAV that leaves the encirclement blends back with the roles of S-21 swapped and tracks its own
-slot
-  until it is within ``rejoin_distance_m`` of it.
+  slot until it is within ``rejoin_distance_m`` of it.
 """
 
 from dataclasses import dataclass, field, fields
@@ -100,6 +97,11 @@ class ControlConfig:
         r_eff guard of the feedback linearisation [m].
     blend_time_s : float
         t_sm of S-21 [s].
+    formation_max_step_m : float
+        Hard bound on each formation set-point increment per axis per MPC tick [m].
+    max_setpoint_step_m : float
+        Bound on the FL set-point step one MPC tick's change of (u1, u2) can make [m] (hard rate
+        bounds |du1| <= s k_min / sqrt(2), |du2| <= s k_min / (sqrt(2) r)).
     slack_weight : float
         Quadratic weight of each step's slack.
     separation_m : float
@@ -148,6 +150,8 @@ class ControlConfig:
     r_dot_max_mps: float = 0.5
     fl_min_radius_m: float = 0.05
     blend_time_s: float = 5.0
+    max_setpoint_step_m: float = 0.2
+    formation_max_step_m: float = 0.3
     slack_weight: float = 1e4
     separation_m: float = 0.6
     separation_range_m: float = 3.0
@@ -175,7 +179,8 @@ class ControlConfig:
                     'radius_desired_m', 'r_max_m', 'phi_dot_max_radps', 'r_dot_max_mps',
                     'fl_min_radius_m',
                     'slack_weight', 'speed_governor_gain_1ps', 'osqp_eps_abs', 'osqp_eps_rel',
-                    'rejoin_distance_m')
+                    'rejoin_distance_m', 'max_setpoint_step_m',
+                    'formation_max_step_m')
         non_negative = ('alpha_r', 'beta', 'rho', 'zeta', 'gamma_phi', 'r_min_eff_m',
                         'blend_time_s', 'separation_m', 'separation_range_m')
         for name in positive:
@@ -381,7 +386,8 @@ class UavControlCore:
         self._formation = FormationMpc(
             model, config.mpc_dt_s, config.horizon_steps, config.q_formation, config.r_formation,
             config.slack_weight, (box[0], box[1]), mission.max_speed_mps, config.separation_m,
-            config.max_separation_peers, config.solver, osqp_settings)
+            config.max_separation_peers, config.solver, osqp_settings,
+            config.formation_max_step_m)
         self._encirclement = EncirclementMpc(
             config.mpc_dt_s, config.horizon_steps, config.alpha_r, config.beta, config.rho,
             config.zeta, config.r_u, config.r_delta, (config.u1_max_mps2, config.u2_max_radps2),
@@ -576,8 +582,7 @@ class UavControlCore:
         Return the peers whose odometry the core needs now.
 
         The reference UAV (formation follower), the lead and lag peers (encircling) and encircling
-        UAVs
-        within ``separation_range_m`` (formation).
+        UAVs within ``separation_range_m`` (formation).
 
         Parameters
         ----------
@@ -766,20 +771,27 @@ class UavControlCore:
         if u_prev is None:
             u_prev = (np.array(self._last_setpoint) if self._last_setpoint is not None
                       else self.model.feedforward(own[:2], own[2:]))
+            # Inside the box, so that the hard box and step bounds are always feasible.
+            (xlo, xhi), (ylo, yhi) = self._box[0], self._box[1]
+            u_prev = np.array([clip(float(u_prev[0]), xlo, xhi), clip(float(u_prev[1]), ylo, yhi)])
         ref = self._ref_buf
         if roles.kind == 'peer':
-            # The reference UAV is predicted in steady translation at its measured velocity: its
-            # input
-            # is the steady-state feed-forward u_j = (a p_j + b v_j) / k evaluated along that
-            # motion
-            # (SPEC §9). Holding u_j constant instead would predict the anchored model decelerating
-            # (-a v t) and leave the follower ~3 cm behind at 0.2 m/s.
+            # The reference UAV is predicted in steady formation: its measured state moved with the
+            # virtual leader's path over the horizon (position p_j + p_v(t_l) - p_v(t), velocity
+            # v_j + v_v(t_l) - v_v(t)). On a straight leg this is the constant-velocity motion the
+            # steady-state feed-forward u_j = (a p_j + b v_j) / k produces (SPEC §9); holding u_j
+            # constant instead predicts the anchored model decelerating (-a v t) and leaves the
+            # follower ~3 cm behind at 0.2 m/s, and ignoring the path makes it lag at a reversal.
             peer = peers[roles.reference_id]
             pj = np.asarray(peer.position_m[:2], dtype=float)
             vj = np.asarray(peer.velocity_mps[:2], dtype=float)  # type: ignore[index]
             offset = self._slot - np.asarray(self.mission.slot(roles.reference_id))
-            ref[:, 0:2] = pj + offset + self._steps_s[:, None] * vj
-            ref[:, 2:4] = vj
+            path = self.mission.path
+            path.position_velocity_into(t_s + self._steps_s, ref)
+            pv0 = path.position(t_s)
+            vv0 = path.velocity(t_s)
+            ref[:, 0:2] += pj + offset - pv0
+            ref[:, 2:4] += vj - vv0
             error = own
             du = u_prev
             sep_err = float(np.hypot(*(own[:2] - pj - offset)))
@@ -859,8 +871,10 @@ class UavControlCore:
         v_rel_max = max(self.mission.max_speed_mps - math.hypot(vxo, vyo), 0.05)
         w_max = min(cfg.phi_dot_max_radps, v_rel_max / max(r, cfg.r_min_eff_m))
         u_prev = self._u_enc if self._u_enc is not None else np.zeros(2)
+        du1 = cfg.max_setpoint_step_m * min(self.model.k_x, self.model.k_y) / math.sqrt(2.0)
+        du2 = du1 / max(r, cfg.r_min_eff_m)
         sol = self._encirclement.solve(r, r_dot, phi_dot, w_di, w_d, cfg.radius_desired_m,
-                                       lag_err, lead_err, u_prev, w_max, team)
+                                       lag_err, lead_err, u_prev, w_max, team, (du1, du2))
         out.radius_m = r
         out.angular_speed_radps = phi_dot
         out.encircling_count = n_e
@@ -893,8 +907,7 @@ class UavControlCore:
         Return the set-point (X_d, Y_d, Z_d) [m] for this inner-loop tick.
 
         Evaluates the FL (S-11/S-12) with the held (u1, u2), the blend (S-21), the speed governor
-        and
-        the set-point box. Always finite and inside the box.
+        and the set-point box. Always finite and inside the box.
 
         Parameters
         ----------

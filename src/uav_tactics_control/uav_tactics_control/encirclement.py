@@ -3,8 +3,7 @@ Encirclement: polar state, feedback linearisation (SPEC §3) and the LMPC (§4, 
 
 The LMPC acts on the feedback-linearised polar model (S-13, a double integrator per channel) with
 ``u = [u1, u2] = [r'', phi'']``. Decision variables: ``z = [u(0), ..., u(M-1), s_1, ..., s_M]``
-with hard
-input bounds and one slack per step for the soft constraints on r, r' and phi'.
+with hard input bounds and one slack per step for the soft constraints on r, r' and phi'.
 """
 
 from dataclasses import dataclass
@@ -262,12 +261,16 @@ class EncirclementMpc:
         free[0:m, 1] = jd
         free[m:2 * m, 1] = 1.0
         free[2 * m:3 * m, 2] = 1.0
-        a = np.zeros((6 * m, n))
+        a = np.zeros((6 * m + n_u, n))
         eye_m = np.eye(m)
         for block, (rows, sign) in enumerate(((c_r, -1.0), (c_r, 1.0), (c_rd, -1.0),
                                               (c_rd, 1.0), (c_w, -1.0), (c_w, 1.0))):
             a[block * m:(block + 1) * m, :n_u] = rows
             a[block * m:(block + 1) * m, n_u:] = sign * eye_m
+        # Hard rate rows |u(j) - u(j-1)| <= du_max (u(-1) = u_prev): they bound the set-point step
+        # the FL makes at each MPC tick (S6), e.g. when N_e changes and the optimum moves.
+        a[6 * m:, :n_u] = diff
+        self._diff_row0 = n + 6 * m
         self._qps: dict[bool, DenseQp] = {}
         self._maps: dict[bool, FloatArray] = {}
         self._weights: dict[bool, FloatArray] = {}
@@ -306,7 +309,8 @@ class EncirclementMpc:
 
     def solve(self, r0: float, r_dot0: float, phi_dot0: float, phi_dot_di: float,
               phi_dot_d: float, radius_d_m: float, gap_lag_err: float, gap_lead_err: float,
-              u_prev: FloatArray, phi_dot_max: float, team: bool) -> EncirclementSolution:
+              u_prev: FloatArray, phi_dot_max: float, team: bool,
+              du_max: tuple[float, float] = (math.inf, math.inf)) -> EncirclementSolution:
         """
         Solve one step of S-14.
 
@@ -329,6 +333,8 @@ class EncirclementMpc:
             Soft |phi'| bound [rad/s] (the smaller of the paper's 0.5 and the speed limit over r).
         team : bool
             True when N_e >= 2 (J2, J3 active).
+        du_max : tuple
+            Hard bounds on |u(j) - u(j-1)| per channel (u(-1) = u_prev).
 
         Returns
         -------
@@ -365,6 +371,15 @@ class EncirclementMpc:
         np.subtract(-self.r_dot_max_mps, free[m:2 * m], out=lo[n + 3 * m:n + 4 * m])
         np.subtract(phi_dot_max, free[2 * m:3 * m], out=hi[n + 4 * m:n + 5 * m])
         np.subtract(-phi_dot_max, free[2 * m:3 * m], out=lo[n + 5 * m:n + 6 * m])
+        row = self._diff_row0
+        lo[row:row + n_u:2] = -du_max[0]
+        lo[row + 1:row + n_u:2] = -du_max[1]
+        hi[row:row + n_u:2] = du_max[0]
+        hi[row + 1:row + n_u:2] = du_max[1]
+        lo[row] += u_prev[0]
+        lo[row + 1] += u_prev[1]
+        hi[row] += u_prev[0]
+        hi[row + 1] += u_prev[1]
         result = qp.solve()
         if result.ok:
             plan = result.z[:n_u].reshape(m, 2)

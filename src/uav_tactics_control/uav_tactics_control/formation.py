@@ -2,11 +2,10 @@
 Formation LMPC (SPEC §2, S-2..S-4, §9 "Formation roles", "Separation") as a condensed QP.
 
 Decision variables: ``z = [du(0), ..., du(M-1), s_1, ..., s_M]``: the UAV's own input increments
-(the
-set-point moves) and one slack per step for the soft state constraints (speed, separation). The
-error
-state is ``Z = x_i - x_ref`` where ``x_ref`` is the reference UAV's state (its input held at the
-feed-forward estimate ``u_j``) or the virtual leader's slot trajectory (chain head, ``u_j = 0``).
+(the set-point moves) and one slack per step for the soft state constraints (speed, separation).
+The error to minimise is ``x_i(l) - x_ref(l)`` over the horizon, where ``x_ref`` is the reference
+UAV's predicted state plus the slot offset (follower) or the virtual leader's slot trajectory
+(chain head, clear point); the core builds ``x_ref`` (``UavControlCore._formation_step``).
 """
 
 from dataclasses import dataclass
@@ -21,8 +20,7 @@ from uav_tactics_control.qp import DenseQp, QpResult
 FloatArray = npt.NDArray[np.float64]
 
 # Speed limit: |d_k . v| <= v_max for four directions 0, 45, 90, 135 deg (an octagon whose apothem
-# is
-# v_max; its corners are 8 % outside the circle, the inner-loop governor takes care of those).
+# is v_max; its corners are 8 % outside the circle, the inner-loop governor takes care of those).
 _SPEED_DIRECTIONS = np.array([[1.0, 0.0], [math.sqrt(0.5), math.sqrt(0.5)], [0.0, 1.0],
                               [-math.sqrt(0.5), math.sqrt(0.5)]])
 
@@ -115,6 +113,8 @@ class FormationMpc:
         'daqp' or 'osqp'.
     osqp_settings : dict | None
         OSQP settings.
+    max_step_m : float
+        Hard bound on each set-point increment per axis |du(j)| [m] (smoothness, S6).
 
     """
 
@@ -122,7 +122,8 @@ class FormationMpc:
                  q_diag: tuple[float, ...], r_diag: tuple[float, ...], slack_weight: float,
                  setpoint_box_xy: tuple[tuple[float, float], tuple[float, float]],
                  max_speed_mps: float, separation_m: float, max_separation_peers: int,
-                 solver: str = 'daqp', osqp_settings: dict | None = None) -> None:
+                 solver: str = 'daqp', osqp_settings: dict | None = None,
+                 max_step_m: float = math.inf) -> None:
         m = horizon
         self.horizon = m
         self.dt_s = dt_s
@@ -192,8 +193,8 @@ class FormationMpc:
         self._lower_tri = lower_tri
         self._sep_active = 0
         qp = self._qp
-        qp.lower[:n_u] = -np.inf
-        qp.upper[:n_u] = np.inf
+        qp.lower[:n_u] = -max_step_m
+        qp.upper[:n_u] = max_step_m
         qp.lower[n_u:n] = 0.0
         qp.upper[n_u:n] = np.inf
         qp.lower[n + n_u:n + 6 * m] = -np.inf

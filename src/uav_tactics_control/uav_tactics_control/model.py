@@ -2,10 +2,8 @@
 Identified per-axis plant model of a Qball-X4 position loop (SPEC §1, S-1).
 
 State of one vehicle: ``[x, y, vx, vy]`` in the ``world`` frame [m, m/s]; input: the position
-set-point
-``[X_d, Y_d]`` of the low-level loop [m]. Per axis ``p'' = -a p - b p' + k u``. The altitude is a
-separate
-first-order response ``z' = (z_d - z) / altitude_tau_s``.
+set-point ``[X_d, Y_d]`` of the low-level loop [m]. Per axis ``p'' = -a p - b p' + k u``. The
+altitude is a separate first-order response ``z' = (z_d - z) / altitude_tau_s``.
 """
 
 from dataclasses import dataclass, replace

@@ -2,12 +2,9 @@
 Dense condensed QP set up once and updated in place each step (DAQP default, OSQP selectable).
 
 The problem is ``min 0.5 z'Hz + f'z`` subject to ``lower[:n] <= z <= upper[:n]`` (simple bounds)
-and
-``lower[n:] <= A z <= upper[n:]``. The caller writes ``f``, ``lower`` and ``upper`` in place (the
-same
-layout serves both solvers: OSQP gets the constraint matrix ``[I; A]``) and calls ``solve()``. An
-expected
-solver failure is returned as a status, never raised.
+and ``lower[n:] <= A z <= upper[n:]``. The caller writes ``f``, ``lower`` and ``upper`` in place
+(the same layout serves both solvers: OSQP gets the constraint matrix ``[I; A]``) and calls
+``solve()``. An expected solver failure is returned as a status, never raised.
 """
 
 from dataclasses import dataclass
@@ -71,8 +68,7 @@ class DenseQp:
         Settings passed to ``osqp.OSQP.setup`` (eps_abs, eps_rel, polish, ...).
     matrix_mask : ndarray | None
         (m, n) bool: entries of A that ``update_constraints`` may change (structural nonzeros for
-        OSQP);
-        None means the nonzeros of ``constraints``.
+        OSQP); None means the nonzeros of ``constraints``.
 
     """
 

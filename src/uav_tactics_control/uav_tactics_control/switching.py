@@ -36,8 +36,7 @@ def limit_speed(model: PlantModel, x: float, y: float, vx: float, vy: float, x_d
     Limit the set-point so that the model's acceleration along the velocity obeys a speed governor.
 
     The along-velocity acceleration is capped at ``gain_1ps * (max_speed - |v|)`` (so it brakes
-    above the
-    limit); the perpendicular part is kept. Continuous in the state and the set-point.
+    above the limit); the perpendicular part is kept. Continuous in the state and the set-point.
 
     Parameters
     ----------
