@@ -4,6 +4,7 @@ import csv
 import json
 import math
 import os
+from pathlib import Path
 import struct
 
 from hypothesis import given, HealthCheck, settings, strategies as st
@@ -15,13 +16,21 @@ from qball_driver.natnet import (
     parse_packet, parse_server_info, RigidBodyDescription, ServerInfo, SkeletonDescription,
     UnknownDescription, Version)
 
-from qball_test_support import LOCAL_FIXTURES, natnet_fixtures
-
+LOCAL_FIXTURES = Path(__file__).resolve().parent / 'fixtures'
 FUZZ_EXAMPLES = int(os.environ.get('UAV_TACTICS_FUZZ_EXAMPLES', '300'))
 
 
-def _f32(value: float) -> float:
-    return struct.unpack('<f', struct.pack('<f', value))[0]
+def natnet_fixtures() -> Path:
+    """Return shared/fixtures/natnet ($UAV_TACTICS_SHARED or ../shared beside the checkout)."""
+    env = os.environ.get('UAV_TACTICS_SHARED')
+    candidates = [Path(env)] if env else []
+    candidates.append(Path(__file__).resolve().parents[3] / '..' / 'shared')
+    for candidate in candidates:
+        root = candidate / 'fixtures' / 'natnet'
+        if (root / 'EXPECTED.json').is_file():
+            return root.resolve()
+    pytest.skip('shared NatNet fixtures not found: set UAV_TACTICS_SHARED or place shared/ '
+                'beside the checkout')
 
 
 def _shared_expected() -> dict:
@@ -419,3 +428,86 @@ def test_fuzz_bit_flipped_packets(seed: bytes, flips: list[int], version: Versio
         bit = flip % (8 * len(data))
         data[bit // 8] ^= 1 << (bit % 8)
     _parse_all_ways(bytes(data), version)
+
+
+# ---------------------------------------------------------------------------------------------
+# Encoder round trip (the encoder feeds fake_motive; the parser must read back every field).
+
+F32 = st.floats(width=32, allow_nan=False, allow_infinity=False)
+ENCODER_VERSIONS = [Version(3, 0), Version(3, 1), Version(4, 0), Version(4, 1), Version(4, 2)]
+
+
+@st.composite
+def rigid_bodies(draw: st.DrawFn, body_id: int | None = None) -> natnet.RigidBody:
+    params = draw(st.integers(min_value=0, max_value=0xFFFF))
+    return natnet.RigidBody(
+        draw(st.integers(min_value=-2**31, max_value=2**31 - 1)) if body_id is None else body_id,
+        tuple(draw(F32) for _ in range(3)), tuple(draw(F32) for _ in range(4)), draw(F32),
+        params, bool(params & 1))
+
+
+@FUZZ
+@given(bodies=st.lists(rigid_bodies(), max_size=6), version=st.sampled_from(ENCODER_VERSIONS),
+       frame_number=st.integers(min_value=-2**31, max_value=2**31 - 1),
+       stamps=st.tuples(*[st.integers(min_value=0, max_value=2**64 - 1)] * 3),
+       params=st.integers(min_value=0, max_value=0xFFFF), timestamp=st.floats(allow_nan=False),
+       n_other=st.integers(min_value=0, max_value=5), end_tag=st.booleans(),
+       marker_names=st.lists(st.text(max_size=8).filter(lambda t: '\0' not in t), max_size=3))
+def test_encoder_round_trip(bodies: list, version: Version, frame_number: int,
+                            stamps: tuple, params: int, timestamp: float, n_other: int,
+                            end_tag: bool, marker_names: list[str]) -> None:
+    from qball_driver.natnet_encode import encode_frame, FrameSuffix
+    markersets = [natnet.MarkerSet(name, ((1.0, 2.0, 3.0),)) for name in marker_names]
+    skeletons = [natnet.Skeleton(4, tuple(bodies[:2]))]
+    labeled = [natnet.LabeledMarker((2 << 16) | 3, (0.5, 0.25, -1.0), 0.125, 0x0A, 0.5)]
+    suffix = FrameSuffix(timecode=5, timecode_sub=6, timestamp_s=timestamp,
+                         stamp_camera_mid_exposure=stamps[0], stamp_data_received=stamps[1],
+                         stamp_transmit=stamps[2], precision_timestamp_secs=7,
+                         precision_timestamp_frac_secs=8, params=params)
+    data = encode_frame(frame_number, bodies, version, suffix, markersets=markersets,
+                        n_other_markers=n_other, skeletons=skeletons, labeled_markers=labeled,
+                        end_tag=end_tag)
+    for skip in (False, True):
+        frame = parse_packet(data, version, skip_unneeded=skip).message
+        assert frame.frame_number == frame_number
+        assert list(frame.rigid_bodies) == bodies
+        assert frame.params == params and frame.timestamp_s == timestamp
+        assert (frame.stamp_camera_mid_exposure, frame.stamp_data_received,
+                frame.stamp_transmit) == stamps
+        assert frame.trailing == (b'\0' * 4 if end_tag else b'')
+        assert frame.n_other_markers == n_other
+        expect_precision = (7, 8) if version.at_least(4, 1) else (None, None)
+        assert (frame.precision_timestamp_secs,
+                frame.precision_timestamp_frac_secs) == expect_precision
+        if not (skip and version.at_least(4, 1)):
+            assert [m.name for m in frame.markersets] == marker_names
+            assert frame.skeletons == tuple(skeletons)
+            assert frame.labeled_markers == tuple(labeled)
+
+
+@pytest.mark.parametrize('version', ENCODER_VERSIONS)
+def test_model_def_and_server_info_round_trip(version: Version) -> None:
+    from qball_driver.natnet_encode import encode_model_def, encode_server_info
+    descriptions = (
+        MarkerSetDescription('uav1', ('a', 'b')),
+        RigidBodyDescription('uav1', 1, -1, (0.0, 0.5, 0.0),
+                             (0.0, 0.0, 0.0, 1.0) if version.at_least(4, 2) else None,
+                             ((0.25, 0.0, 0.0), (0.0, 0.0, 0.25)), (1, 2),
+                             ('a', 'b') if version.at_least(4, 0) else ()),
+        RigidBodyDescription('target1', 11, -1, (0.0, 0.0, 0.0),
+                             (0.0, 0.0, 0.0, 1.0) if version.at_least(4, 2) else None,
+                             (), (), ()))
+    defs = parse_packet(encode_model_def(descriptions, version), version).message
+    assert defs.descriptions == descriptions
+    assert defs.rigid_body_names() == {1: 'uav1', 11: 'target1'}
+    info = parse_packet(encode_server_info(version, hires_clock_hz=123456, data_port=4242)).message
+    assert (info.natnet_version, info.hires_clock_hz, info.data_port, info.is_multicast) == (
+        version, 123456, 4242, False)
+
+
+def test_encoder_rejects_2x_and_oversized_payloads() -> None:
+    from qball_driver.natnet_encode import encode_frame, encode_packet
+    with pytest.raises(ValueError, match='3.0 and later'):
+        encode_frame(1, [], Version(2, 10))
+    with pytest.raises(ValueError, match='exceeds'):
+        encode_packet(7, b'\0' * 70000)
