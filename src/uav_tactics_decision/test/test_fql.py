@@ -136,6 +136,9 @@ def test_formation_reward():
     assert formation_reward([1.7, math.nan]) == pytest.approx(1.0)
     assert formation_reward([math.nan, math.nan]) == pytest.approx(1.0)
     np.testing.assert_allclose(formation_reward([[1.7, 0.85], [1.7, 1.7]]), [0.5, 1.0])
+    # Neighbours two slots apart (a UAV left the chain between them): desired 3.4 m.
+    assert formation_reward([3.4, 1.7], desired_m=[3.4, 1.7]) == pytest.approx(1.0)
+    assert formation_reward([3.4, 1.7]) == 0.0
 
 
 def test_encirclement_reward_corrected_28():

@@ -65,7 +65,7 @@ class RewardConfig:
 
 
 def formation_reward(neighbour_distances_m: npt.ArrayLike, d_sep_m: float = 1.7,
-                     ) -> npt.NDArray[np.float64]:
+                     desired_m: npt.ArrayLike | None = None) -> npt.NDArray[np.float64]:
     """
     Return the formation reward (27): max(1 - max_j |d_sep - d_ij| / d_sep, 0).
 
@@ -76,6 +76,10 @@ def formation_reward(neighbour_distances_m: npt.ArrayLike, d_sep_m: float = 1.7,
         missing neighbour. A UAV without any neighbour gets 1.
     d_sep_m
         Desired separation [m].
+    desired_m
+        Optional desired distance of each neighbour pair (default d_sep). After a UAV leaves the
+        chain its neighbours keep their slots, so their desired distance is the slot distance
+        (e.g. 2 d_sep): the error is then |desired - d_ij| / d_sep.
 
     Returns
     -------
@@ -84,7 +88,8 @@ def formation_reward(neighbour_distances_m: npt.ArrayLike, d_sep_m: float = 1.7,
 
     """
     d = np.asarray(neighbour_distances_m, dtype=np.float64)
-    err = np.abs(d_sep_m - d) / d_sep_m
+    want = d_sep_m if desired_m is None else np.asarray(desired_m, dtype=np.float64)
+    err = np.abs(want - d) / d_sep_m
     worst = np.max(np.where(np.isnan(err), 0.0, err), axis=-1)
     return np.maximum(1.0 - worst, 0.0)
 

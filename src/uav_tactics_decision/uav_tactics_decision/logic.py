@@ -104,7 +104,7 @@ class DecisionConfig:
 
     max_encirclers: int = 1
     switch_distance_m: float = 5.0
-    target_timeout_s: float = 2.0
+    target_timeout_s: float = 5.0
 
     def __post_init__(self) -> None:
         if not isinstance(self.max_encirclers, int) or self.max_encirclers < 0:
