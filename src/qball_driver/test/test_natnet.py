@@ -17,7 +17,9 @@ from qball_driver.natnet import (
     UnknownDescription, Version)
 
 LOCAL_FIXTURES = Path(__file__).resolve().parent / 'fixtures'
-FUZZ_EXAMPLES = int(os.environ.get('UAV_TACTICS_FUZZ_EXAMPLES', '300'))
+# Examples per fuzz test: 300 by default, 10,000 in the full tier, or UAV_TACTICS_FUZZ_EXAMPLES.
+FUZZ_EXAMPLES = int(os.environ.get(
+    'UAV_TACTICS_FUZZ_EXAMPLES', '10000' if os.environ.get('UAV_TACTICS_FULL') == '1' else '300'))
 
 
 def natnet_fixtures() -> Path:
