@@ -189,11 +189,18 @@ def _formation_uavs(run: RunData) -> list[int]:
 # ---- the criteria ------------------------------------------------------------------------------
 
 def _c_formation(c: Criterion, run: RunData) -> list[CriterionResult]:
-    """S1 / L1: formation component errors against the slot offsets over [from_s, t_s]."""
+    """
+    S1 / L1: formation component errors against the slot offsets over [from_s, t_s).
+
+    The pairs are ``params.pairs`` (e.g. the lab's star: [[1, 2], [1, 3]]) or the neighbours in
+    ascending id of ``params.uavs`` (default every UAV).
+    """
     lo = float(c.param('from_s', 40.0))
     hi = _switch_or_end(run)
     tol = float(c.param('tol_m', 0.05))
-    value = _formation_error(run, _adjacent(_uavs(c, run)), lo, hi)
+    pairs = ([(int(a), int(b)) for a, b in c.param('pairs')] if c.param('pairs') is not None
+             else _adjacent(_uavs(c, run)))
+    value = _formation_error(run, pairs, lo, hi)
     return [_result(c.criterion_id, c.description, value, '<=', tol, 'm',
                     f'window [{lo:g}, {hi:.2f}] s')]
 

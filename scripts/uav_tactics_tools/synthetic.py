@@ -4,7 +4,8 @@ Write a synthetic bag of the paper scenario with known criteria values (tests an
 Pure module (rosbags + numpy). The run is ideal by construction: three UAVs in line abreast
 (slots 1.7 m apart) at 0.2 m/s along +x (S1, S2 errors 0), UAV1 switches at t_s = 75 s
 (d = 5 m) and converges exponentially to r = 1 m, phi_dot = 0.15 rad/s about the target at
-(20, 2); UAV2 and UAV3 keep formation; UAV1's cost decays monotonically after t_s. ``faults`` inject known violations.
+(20, 2); UAV2 and UAV3 keep formation; UAV1's cost decays monotonically after t_s.
+``faults`` inject known violations.
 """
 
 import math

@@ -1,0 +1,60 @@
+# The paper's laboratory mission (SPEC §7.2 and §9), flown on the sim (or on Qballs with launch_lab.py):
+# 3 UAVs in line abreast along X in the 5 m x 3 m arena, hover 20 s, then a -Y / +Y leg; the target at the
+# origin appears at t = 50 s; UAV1 encircles (capacity 1) while UAV2 and UAV3 clear the area at (+/-2.1, 1.2).
+format_version: 1
+name: paper_lab
+description: Paper lab, 3 UAVs in a 5 m x 3 m arena, target at the origin appearing at 50 s, capacity 1
+duration_s: 180.0
+model: R1
+seed: 1
+timing:
+  mpc_dt_s: 0.5
+  inner_rate_hz: 50.0
+  sim_rate_hz: 100.0
+  decision_dt_s: 0.5
+formation:
+  topology: star               # the lab's geometry references the chain head (SPEC §9 "Formation roles")
+  altitude_m: 1.0
+  max_speed_mps: 0.5
+  path:
+    start_m: [0.0, 1.0]        # the virtual leader starts at UAV1's slot
+    legs:
+      - {duration_s: 20.0, velocity_mps: [0.0, 0.0]}     # hover_s = 20 s
+      - {duration_s: 10.0, velocity_mps: [0.0, -0.2]}    # Y +1.0 -> -1.0
+      - {duration_s: 10.0, velocity_mps: [0.0, 0.2]}     # at the arena edge: back to +1.0
+      - {duration_s: 10.0, velocity_mps: [0.0, -0.2]}
+      - {duration_s: 10.0, velocity_mps: [0.0, 0.2]}
+      - {duration_s: 1000.0, velocity_mps: [0.0, 0.0]}
+uavs:
+  - {id: 1, initial_m: [0.0, 1.0], slot_m: [0.0, 0.0]}
+  - {id: 2, initial_m: [1.7, 1.0], slot_m: [1.7, 0.0], clear_point_m: [2.1, 1.2]}
+  - {id: 3, initial_m: [-1.7, 1.0], slot_m: [-1.7, 0.0], clear_point_m: [-2.1, 1.2]}
+targets:
+  - {id: 1, position_m: [0.0, 0.0], velocity_mps: [0.0, 0.0], appear_s: 50.0, threat: 0.2, importance: 0.9,
+     max_encirclers: 1}
+decision:
+  sensing_radius_m: 3.0
+  communication_radius_m: 5.0
+  switch_distance_m: 5.0
+  target_timeout_s: 5.0
+  rulebase: config/rulebase.yaml
+arena:
+  x_m: [-2.5, 2.5]
+  y_m: [-1.5, 1.5]
+  z_m: [0.0, 2.8]
+setpoint_box:
+  x_m: [-2.5, 2.5]
+  y_m: [-1.5, 1.5]
+  z_m: [0.0, 2.5]
+criteria:
+  - {id: L1, description: 'formation X-separations 1.7 m and Y-separation 0 +/- 0.05 m over [hover end + 10 s, t_s]',
+     params: {from_s: 30.0, tol_m: 0.05, pairs: [[1, 2], [1, 3]]}}
+  - {id: L2, description: 'UAV1 |r - 1| <= 0.05 m and |phi_dot - 0.15| <= 0.01 rad/s from t_s + 60 s',
+     params: {uav: 1, after_switch_s: 60.0, radius_m: 1.0, tol_m: 0.05, angular_speed_radps: 0.15,
+              tol_radps: 0.01}}
+  - {id: L3, description: 'every UAV inside the arena at all times; no two UAVs closer than 0.6 m',
+     params: {min_separation_m: 0.6}}
+  - {id: S7, description: 'UAV1 executes ENCIRCLEMENT from t_s on; UAV2 and UAV3 FORMATION throughout',
+     params: {encirclers: [1], formation: [2, 3]}}
+  - {id: S6, description: 'setpoint moves at most 0.5 m per 0.1 s', params: {max_step_m: 0.5, window_s: 0.1}}
+  - {id: BOX, description: 'every setpoint finite and inside the setpoint box', params: {}}
