@@ -21,9 +21,10 @@ def _config(self_id: int = 2, **kwargs) -> PacketConfig:
     return PacketConfig(self_id=self_id, **values)
 
 
-def _packet(**kwargs) -> Packet:
-    values = {'sender_id': 1, 'boot_id': 1000, 'seq': 1, 'relay_id': 1, 'hops': 0,
-              'target_id': 1, 'stamp_s': 10.0, 'position_m': (20.0, 2.0, 0.0),
+def _packet(stamp_s: float = 10.0, **kwargs) -> Packet:
+    values = {'stamp_ns': round(stamp_s * 1e9),
+              'sender_id': 1, 'boot_id': 1000, 'seq': 1, 'relay_id': 1, 'hops': 0,
+              'target_id': 1, 'position_m': (20.0, 2.0, 0.0),
               'velocity_mps': (0.0, 0.0, 0.0), 'relay_position_m': (0.0, 0.0, 1.0),
               'threat': 0.2, 'importance': 0.9}
     values.update(kwargs)
@@ -73,7 +74,6 @@ def test_hop_limit():
     ({'position_m': (NAN, 2.0, 0.0)}, 'non_finite'),
     ({'velocity_mps': (0.0, math.inf, 0.0)}, 'non_finite'),
     ({'relay_position_m': (0.0, 0.0, NAN)}, 'non_finite'),
-    ({'stamp_s': NAN}, 'non_finite'),
     ({'threat': NAN}, 'non_finite'),
     ({'importance': -math.inf}, 'non_finite'),
     ({'threat': 1.2}, 'threat_out_of_range'),
@@ -131,7 +131,7 @@ def test_boots_per_sender_are_bounded():
 def test_own_copies_are_not_accepted_and_relayed_back_copies_are_duplicates():
     sender = PacketSender(2, boot_id=77, packet_period_s=0.5)
     f = PacketFilter(_config(self_id=2))
-    own = sender.make(1, 10.0, (20.0, 2.0, 0.0), (0.0, 0.0, 0.0), ORIGIN, 0.2, 0.9)
+    own = sender.make(1, 10_000_000_000, (20.0, 2.0, 0.0), (0.0, 0.0, 0.0), ORIGIN, 0.2, 0.9)
     f.record_own(own)
     assert f.receive(own, ORIGIN, 10.0).verdict == OWN_COPY
     back = own.relayed(3, (1.0, 1.0, 1.0))
@@ -152,7 +152,8 @@ def test_three_uav_chain_delivers_once():
     positions = {1: (0.0, 0.0, 1.0), 2: (40.0, 0.0, 1.0), 3: (80.0, 0.0, 1.0)}
     filters = {i: PacketFilter(_config(self_id=i)) for i in positions}
     sender = PacketSender(1, boot_id=5, packet_period_s=0.5)
-    first = sender.make(1, 10.0, (5.0, 0.0, 0.0), (0.0, 0.0, 0.0), positions[1], 0.2, 0.9)
+    first = sender.make(1, 10_000_000_000, (5.0, 0.0, 0.0), (0.0, 0.0, 0.0), positions[1],
+                        0.2, 0.9)
     filters[1].record_own(first)
     accepted = dict.fromkeys(positions, 0)
     queue = [first]
@@ -182,11 +183,11 @@ def test_config_validation():
 def test_sender_schedule_and_seq():
     s = PacketSender(1, boot_id=123, packet_period_s=0.5)
     assert s.due(1, True, 0.0)
-    p1 = s.make(1, 0.0, (1.0, 2.0, 0.0), (0.0, 0.0, 0.0), ORIGIN, 0.2, 0.9)
+    p1 = s.make(1, 0, (1.0, 2.0, 0.0), (0.0, 0.0, 0.0), ORIGIN, 0.2, 0.9)
     assert not s.due(1, True, 0.48)
     # Tick stamps from integer ticks: 25 * 0.02 is 0.5 up to rounding.
     assert s.due(1, True, 25 * 0.02)
-    p2 = s.make(1, 0.5, (1.0, 2.0, 0.0), (0.0, 0.0, 0.0), ORIGIN, 0.2, 0.9)
+    p2 = s.make(1, 500_000_000, (1.0, 2.0, 0.0), (0.0, 0.0, 0.0), ORIGIN, 0.2, 0.9)
     assert (p1.seq, p2.seq) == (1, 2) and p1.boot_id == 123 and p1.hops == 0
     assert p1.relay_id == p1.sender_id == 1
     # Leaving the sensing radius resets the schedule: re-entering sends at once.

@@ -1,12 +1,724 @@
-"""tactic_decision (not implemented yet: issue 4)."""
+"""
+The ``tactic_decision`` node: one UAV's fuzzy decision, target sensing and relaying, capacity rule.
 
+Runs as ``/uav<i>/tactic_decision`` (CONTRACT.md). Every decision tick it publishes a
+TacticDecision on its ``tactic`` topic; it senses targets from ``/target<j>/odom``, sends and
+relays TargetPacket copies on ``/target_packets`` and reads the other UAVs' ``tactic`` topics for
+the capacity rule (SPEC §9). The decision itself (fuzzy controller, capacity rule, switch gate,
+latch) is the pure core of :mod:`uav_tactics_decision.fuzzy` and :mod:`uav_tactics_decision.logic`;
+the packet rules are :mod:`uav_tactics_decision.packets`. This module is ROS glue only.
+
+Parameter precedence (documented in ``config/tactic_decision.yaml`` too): the radii, timeouts,
+packet period, hop limit and rule base come from the scenario file's ``decision`` section (or
+the loader's defaults when the scenario omits a key), unless the ROS parameter of the same name is
+*set*, i.e. given a value > 0 (``hop_limit``: >= 0; ``rulebase_file``: non-empty), which then
+wins. The target table (threat, importance, max_encirclers) and the timing (inner-loop rate,
+decision period) always come from the scenario.
+
+Lockstep (GRAPH.md): a decision tick t_k is answered when this UAV's own odometry stamped t_k
+arrives (t_k a multiple of ``timing.decision_dt_s``), exactly once, stamped t_k; the capacity rule
+uses the other UAVs' newest TacticDecision stamped before t_k. Free-running (``lockstep`` false or
+``use_sim_time`` false): a ROS-time timer of period ``decision_dt_s`` uses the newest data.
+
+Restart: before its first decision the node waits (at most ``relatch_wait_s`` of wall time) for
+its controller's last ControllerState and, if a previous incarnation's TacticDecision is still
+available on its own ``tactic`` topic (both transient local), for that too; MODE_BLENDING or
+MODE_ENCIRCLEMENT, or a previous ENCIRCLEMENT decision, re-latch ENCIRCLEMENT, so a restart
+never un-latches an encircling UAV.
+"""
+
+from collections import deque
+import dataclasses
+import math
+import os
+from pathlib import Path
 import sys
+import time
+from typing import Any, NamedTuple
+
+from diagnostic_msgs.msg import DiagnosticStatus
+from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+import rclpy
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from std_msgs.msg import Header
+from uav_tactics_control.ros_common import (
+    CONTROLLER_STATE_QOS, DiagnosticCounters, MISSION_START_QOS, ODOM_QOS, TACTIC_QOS,
+    TARGET_PACKETS_QOS)
+from uav_tactics_control.scenario import load_scenario, Scenario, ScenarioError, TargetSpec
+from uav_tactics_decision.conversions import (
+    odom_position, packet_from_msg, packet_to_msg, point_tuple, s_to_ns,
+    tactic_decision_msg, time_to_ns, vector_tuple)
+from uav_tactics_decision.fuzzy import FuzzyController
+from uav_tactics_decision.logic import (
+    capacity_rule, DecisionConfig, DecisionCore, ENCIRCLEMENT, FORMATION, PeerTactic, wish)
+from uav_tactics_decision.packets import (
+    ACCEPTED, DUPLICATE, horizontal_distance_m, OUT_OF_RANGE, Packet, PacketConfig, PacketFilter,
+    PacketSender, ReceiveFaultConfig, ReceiveFaultInjector, REJECTED, TargetEstimate,
+    TargetEstimates, VelocityEstimator)
+from uav_tactics_decision.rulebase import load_controller
+from uav_tactics_msgs.msg import ControllerState, TacticDecision, TargetPacket
+
+__all__ = ['DecisionNodeSettings', 'TacticDecisionNode', 'main', 'resolve_settings']
+
+PACKETS_TOPIC = '/target_packets'
+PACKETS_KEY = 'target_packets'
+_NS = 1_000_000_000
+_TICK_TOLERANCE_NS = 500_000  # 0.5 ms: a stamp this close to a multiple of the period is a tick
+
+
+@dataclasses.dataclass(frozen=True)
+class DecisionNodeSettings:
+    """The resolved configuration of one decision node (parameters + scenario)."""
+
+    uav_id: int
+    uav_ids: tuple[int, ...]
+    targets: tuple[TargetSpec, ...]
+    sensing_radius_m: float
+    communication_radius_m: float
+    switch_distance_m: float
+    target_timeout_s: float
+    packet_period_s: float
+    hop_limit: int
+    rulebase_path: str
+    inner_rate_hz: float
+    decision_dt_s: float
+    lockstep: bool
+    stamp_future_tolerance_s: float
+    relatch_wait_s: float
+    blend_time_s: float
+    velocity_window_s: float
+    fault: ReceiveFaultConfig
+    sources: tuple[tuple[str, str], ...] = ()
+    """Where each scenario-overridable value came from: ``(name, 'parameter' | 'scenario')``."""
+
+    def target(self, target_id: int) -> TargetSpec | None:
+        """Return the scenario's target ``target_id`` (None when unknown)."""
+        for t in self.targets:
+            if t.target_id == target_id:
+                return t
+        return None
+
+
+def _resolve_rulebase(name: str, scenario_file: str) -> str:
+    """Resolve a rule base path: absolute, or relative to cwd, $UAV_TACTICS_ROOT or the repo."""
+    candidate = Path(name)
+    if candidate.is_absolute():
+        return str(candidate)
+    roots = [Path.cwd()]
+    if os.environ.get('UAV_TACTICS_ROOT'):
+        roots.append(Path(os.environ['UAV_TACTICS_ROOT']))
+    roots.extend(Path(scenario_file).resolve().parents)
+    roots.extend(Path(__file__).resolve().parents)
+    for root in roots:
+        if (root / candidate).is_file():
+            return str(root / candidate)
+    return str(candidate)  # let the loader name the missing file
+
+
+def resolve_settings(params: dict[str, Any], scenario: Scenario) -> DecisionNodeSettings:
+    """
+    Combine the node's parameters with the scenario (parameters win when set).
+
+    Parameters
+    ----------
+    params
+        The declared parameter values by name.
+    scenario
+        The loaded scenario.
+
+    Returns
+    -------
+    DecisionNodeSettings
+        The resolved settings.
+
+    Raises
+    ------
+    ValueError
+        When ``uav_id`` is not a UAV of the scenario.
+
+    """
+    uav_id = int(params['uav_id'])
+    if uav_id not in scenario.uav_ids:
+        raise ValueError(f'uav_id {uav_id} is not a UAV of scenario {scenario.name!r} '
+                         f'({scenario.source}: ids {list(scenario.uav_ids)})')
+    dec = scenario.decision
+    sources = []
+    values: dict[str, Any] = {}
+    for name in ('sensing_radius_m', 'communication_radius_m', 'switch_distance_m',
+                 'target_timeout_s', 'packet_period_s'):
+        given = float(params[name])
+        values[name] = given if given > 0.0 else float(getattr(dec, name))
+        sources.append((name, 'parameter' if given > 0.0 else 'scenario'))
+    hop = int(params['hop_limit'])
+    values['hop_limit'] = hop if hop >= 0 else int(dec.hop_limit)
+    sources.append(('hop_limit', 'parameter' if hop >= 0 else 'scenario'))
+    rulebase = str(params['rulebase_file']) or dec.rulebase
+    sources.append(('rulebase', 'parameter' if params['rulebase_file'] else 'scenario'))
+    fault = ReceiveFaultConfig(
+        loss_probability=float(params['fault_packet_loss_probability']),
+        delay_s=float(params['fault_packet_delay_s']), seed=int(params['fault_seed']),
+        start_s=float(params['fault_start_s']), duration_s=float(params['fault_duration_s']))
+    return DecisionNodeSettings(
+        uav_id=uav_id, uav_ids=scenario.uav_ids, targets=scenario.targets,
+        rulebase_path=_resolve_rulebase(rulebase, scenario.source),
+        inner_rate_hz=scenario.timing.inner_rate_hz,
+        decision_dt_s=scenario.timing.decision_dt_s, lockstep=bool(params['lockstep']),
+        stamp_future_tolerance_s=float(params['stamp_future_tolerance_s']),
+        relatch_wait_s=float(params['relatch_wait_s']),
+        blend_time_s=float(params['blend_time_s']),
+        velocity_window_s=float(params['velocity_window_s']), fault=fault,
+        sources=tuple(sources), **values)
+
+
+class PeerRecord(NamedTuple):
+    """One TacticDecision heard from another UAV."""
+
+    stamp_ns: int
+    uav_id: int
+    wish: bool
+    distance_m: float
+    tactic: int
+    target_id: int
+    position_m: tuple[float, float, float]
+
+
+class _TargetSample(NamedTuple):
+    stamp_ns: int
+    position_m: tuple[float, float, float]
+
+
+def _float_range(lo: float, hi: float) -> list[FloatingPointRange]:
+    return [FloatingPointRange(from_value=lo, to_value=hi, step=0.0)]
+
+
+def _int_range(lo: int, hi: int) -> list[IntegerRange]:
+    return [IntegerRange(from_value=lo, to_value=hi, step=1)]
+
+
+# name: (default, description with unit, range or None). Ranges are checked by rclpy.
+PARAMETERS: dict[str, tuple[Any, str, Any]] = {
+    'uav_id': (1, 'Id of this UAV (1-based) [-]; must be a UAV of the scenario',
+               _int_range(1, 65535)),
+    'scenario_file': ('', 'Path of the scenario YAML (targets table, radii, timing) [-]', None),
+    'rulebase_file': ('', 'Path of the rule base YAML; empty: decision.rulebase of the scenario '
+                      '[-]', None),
+    'lockstep': (True, 'Answer each decision tick of own odometry exactly once, stamped with it '
+                 '(only with use_sim_time) [-]', None),
+    'sensing_radius_m': (0.0, 'Sensing radius (horizontal); 0: the scenario value [m]',
+                         _float_range(0.0, 1e5)),
+    'communication_radius_m': (0.0, 'Communication radius (horizontal); 0: the scenario value [m]',
+                               _float_range(0.0, 1e5)),
+    'switch_distance_m': (0.0, 'Switch gate distance; 0: the scenario value [m]',
+                          _float_range(0.0, 1e5)),
+    'target_timeout_s': (0.0, 'A target without an accepted packet this long is lost; 0: the '
+                         'scenario value [s]', _float_range(0.0, 1e5)),
+    'packet_period_s': (0.0, 'Period of the packets of a sensed target; 0: the scenario value '
+                        '[s]', _float_range(0.0, 60.0)),
+    'hop_limit': (-1, 'Maximum relays of a packet; -1: the scenario value [-]',
+                  _int_range(-1, 255)),
+    'stamp_future_tolerance_s': (1.0, 'A packet stamped later than now + this is rejected [s]',
+                                 _float_range(0.0, 60.0)),
+    'relatch_wait_s': (1.0, 'Wall time to wait at start for the last state of the controller '
+                       'before the first decision [s]', _float_range(0.0, 60.0)),
+    'blend_time_s': (5.0, 'Blend time t_sm of the controller, to rebuild tactic_since when '
+                     're-latching from a ControllerState [s]', _float_range(0.0, 60.0)),
+    'velocity_window_s': (1.0, 'Window of the least-squares velocity estimate of a sensed target '
+                          '[s]', _float_range(0.05, 10.0)),
+    'fault_packet_loss_probability': (0.0, 'Receive-path fault: probability that a received '
+                                      'packet copy is dropped [-]', _float_range(0.0, 1.0)),
+    'fault_packet_delay_s': (0.0, 'Receive-path fault: delay of every received packet copy '
+                             '(ROS time) [s]', _float_range(0.0, 10.0)),
+    'fault_seed': (0, 'Seed of the receive-path loss draws [-]', _int_range(0, 2**31 - 1)),
+    'fault_start_s': (0.0, 'Receive-path fault active from this mission time [s]',
+                      _float_range(0.0, 1e6)),
+    'fault_duration_s': (0.0, 'Receive-path fault duration; 0: until the end [s]',
+                         _float_range(0.0, 1e6)),
+}
+
+
+class TacticDecisionNode(Node):
+    """
+    One UAV's tactic decision node (``/uav<i>/tactic_decision``).
+
+    Parameters
+    ----------
+    node_name
+        The node name (``tactic_decision``).
+    **kwargs
+        Passed to :class:`rclpy.node.Node` (``context``, ``namespace``, ``parameter_overrides``).
+
+    Raises
+    ------
+    ValueError
+        When the scenario or the rule base is invalid (ScenarioError, RuleBaseError) or the
+        uav_id is not in the scenario: the node refuses to start.
+
+    """
+
+    def __init__(self, node_name: str = 'tactic_decision', **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
+        self._boot_id = time.time_ns()
+        params = {name: self._declare(name, *spec) for name, spec in PARAMETERS.items()}
+        if not params['scenario_file']:
+            raise ScenarioError('parameter scenario_file is empty: give the scenario YAML')
+        scenario = load_scenario(params['scenario_file'])
+        cfg = resolve_settings(params, scenario)
+        self._cfg = cfg
+        self._fuzzy: FuzzyController = load_controller(cfg.rulebase_path)
+        self._uav_id = cfg.uav_id
+        use_sim_time = bool(self.get_parameter('use_sim_time').value)
+        self._lockstep = cfg.lockstep and use_sim_time
+        self._decision_period_ns = s_to_ns(cfg.decision_dt_s)
+
+        self._filter = PacketFilter(PacketConfig(
+            self_id=cfg.uav_id, uav_ids=cfg.uav_ids,
+            target_ids=tuple(t.target_id for t in cfg.targets),
+            communication_radius_m=cfg.communication_radius_m, hop_limit=cfg.hop_limit,
+            target_timeout_s=cfg.target_timeout_s,
+            future_tolerance_s=cfg.stamp_future_tolerance_s))
+        self._sender = PacketSender(cfg.uav_id, self._boot_id, cfg.packet_period_s)
+        self._estimates = TargetEstimates(cfg.target_timeout_s)
+        self._faults: ReceiveFaultInjector[Packet] = ReceiveFaultInjector(cfg.fault)
+        self._velocity = {t.target_id: VelocityEstimator(window_s=cfg.velocity_window_s,
+                                                         min_span_s=min(0.1,
+                                                                        cfg.velocity_window_s))
+                          for t in cfg.targets}
+        self._decision_cfg = DecisionConfig(max_encirclers=1,
+                                            switch_distance_m=cfg.switch_distance_m,
+                                            target_timeout_s=cfg.target_timeout_s)
+        self._core: DecisionCore | None = None  # built at the first decision (re-latch)
+        self._latched_target_id = 0
+
+        # Cached inputs.
+        self._own_stamp_ns: int | None = None
+        self._own_position: tuple[float, float, float] | None = None
+        self._targets: dict[int, _TargetSample] = {}
+        self._peers: dict[int, deque[PeerRecord]] = {
+            i: deque(maxlen=4) for i in cfg.uav_ids if i != cfg.uav_id}
+        self._controller_state: ControllerState | None = None
+        self._previous_own: TacticDecision | None = None
+        self._last_decision: PeerRecord | None = None
+        self._mission_start_ns = 0
+        self._pending_tick_ns: int | None = None
+        self._answered_tick_ns: int | None = None
+        self._published = 0
+        self._start_steady = time.monotonic()
+
+        self._counters = DiagnosticCounters(self, hardware_id=f'uav{cfg.uav_id}')
+        self._tactic_pub = self.create_publisher(TacticDecision, 'tactic', TACTIC_QOS)
+        self._packet_pub = self.create_publisher(TargetPacket, PACKETS_TOPIC, TARGET_PACKETS_QOS)
+        self._odom_sub = self.create_subscription(Odometry, 'odom', self._on_odom, ODOM_QOS)
+        self._state_sub = self.create_subscription(
+            ControllerState, 'controller_state', self._on_controller_state, CONTROLLER_STATE_QOS)
+        self._own_tactic_sub = self.create_subscription(
+            TacticDecision, 'tactic', self._on_own_tactic, TACTIC_QOS)
+        self._packet_sub = self.create_subscription(
+            TargetPacket, PACKETS_TOPIC, self._on_packet, TARGET_PACKETS_QOS)
+        self._mission_sub = self.create_subscription(
+            Header, '/mission/start', self._on_mission_start, MISSION_START_QOS)
+        self._target_subs = [
+            self.create_subscription(
+                Odometry, f'/target{t.target_id}/odom',
+                lambda msg, tid=t.target_id: self._on_target_odom(tid, msg), ODOM_QOS)
+            for t in cfg.targets]
+        self._peer_subs = [
+            self.create_subscription(
+                TacticDecision, f'/uav{i}/tactic',
+                lambda msg, uid=i: self._on_peer_tactic(uid, msg), TACTIC_QOS)
+            for i in self._peers]
+        self._tick_gc = self.create_guard_condition(self._on_tick)
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._diag_timer = self.create_timer(1.0, self._publish_diagnostics, clock=steady)
+        self._decision_timer = None
+        # While the first decision waits for the re-latch sources, retry it every 50 ms.
+        self._relatch_timer = self.create_timer(0.05, self._on_relatch_timer, clock=steady)
+        if not self._lockstep:
+            self._decision_timer = self.create_timer(cfg.decision_dt_s, self._on_decision_timer)
+        if cfg.lockstep and not use_sim_time:
+            self.get_logger().info('lockstep needs use_sim_time; deciding on a ROS-time timer')
+        self._counters.set_value('boot_id', self._boot_id)
+        self.get_logger().info(
+            f'tactic_decision uav{cfg.uav_id}: scenario {scenario.name!r}, rule base '
+            f'{cfg.rulebase_path}, sensing {cfg.sensing_radius_m} m, communication '
+            f'{cfg.communication_radius_m} m, switch {cfg.switch_distance_m} m, target timeout '
+            f'{cfg.target_timeout_s} s, packet period {cfg.packet_period_s} s, hop limit '
+            f'{cfg.hop_limit}, decision period {cfg.decision_dt_s} s, '
+            f'{"lockstep" if self._lockstep else "timer"}; from parameters: '
+            f'{[n for n, s in cfg.sources if s == "parameter"]}; boot_id {self._boot_id}'
+            + (f'; packet fault {cfg.fault}' if cfg.fault.enabled else ''))
+
+    def _declare(self, name: str, default: Any, description: str, value_range: Any) -> Any:
+        """Declare a read-only parameter with its description and range; return its value."""
+        descriptor = ParameterDescriptor(description=description, read_only=True)
+        if isinstance(default, float) and value_range is not None:
+            descriptor.floating_point_range = value_range
+        elif value_range is not None:
+            descriptor.integer_range = value_range
+        return self.declare_parameter(name, default, descriptor).value
+
+    # ---- properties for tests and tools ---------------------------------------------------
+
+    @property
+    def boot_id(self) -> int:
+        """Return this process's boot id (system time at start [ns])."""
+        return self._boot_id
+
+    @property
+    def counters(self) -> DiagnosticCounters:
+        """Return the diagnostic counters."""
+        return self._counters
+
+    @property
+    def settings(self) -> DecisionNodeSettings:
+        """Return the resolved settings."""
+        return self._cfg
+
+    # ---- time --------------------------------------------------------------------------------
+
+    def _now_ns(self) -> int:
+        """Return now [ns]: the ROS clock, or the newest own odometry stamp if that is later."""
+        now = self.get_clock().now().nanoseconds
+        if self._own_stamp_ns is not None and self._own_stamp_ns > now:
+            return self._own_stamp_ns
+        return now
+
+    def _mission_s(self, t_ns: int) -> float:
+        return (t_ns - self._mission_start_ns) * 1e-9
+
+    def _is_decision_tick(self, stamp_ns: int) -> bool:
+        r = stamp_ns % self._decision_period_ns
+        return r <= _TICK_TOLERANCE_NS or self._decision_period_ns - r <= _TICK_TOLERANCE_NS
+
+    # ---- subscriptions (validate, cache, trigger) -------------------------------------------
+
+    def _on_odom(self, msg: Odometry) -> None:
+        pos = odom_position(msg)
+        if msg.header.frame_id != 'world':
+            self._reject('odom', 'wrong_frame')
+            return
+        if not all(math.isfinite(v) for v in pos):
+            self._reject('odom', 'non_finite')
+            return
+        stamp_ns = time_to_ns(msg.header.stamp)
+        self._counters.accept('odom')
+        new = self._own_stamp_ns is None or stamp_ns != self._own_stamp_ns
+        self._own_stamp_ns = stamp_ns
+        self._own_position = pos
+        if new:
+            self._drain_packets(stamp_ns)
+            self._sense(stamp_ns, pos)
+            if self._lockstep and self._is_decision_tick(stamp_ns):
+                self._pending_tick_ns = stamp_ns
+        if self._lockstep and self._pending_tick_ns is not None \
+                and self._pending_tick_ns != self._answered_tick_ns:
+            self._tick_gc.trigger()
+
+    def _on_target_odom(self, target_id: int, msg: Odometry) -> None:
+        key = f'target{target_id}/odom'
+        pos = odom_position(msg)
+        if msg.header.frame_id != 'world':
+            self._reject(key, 'wrong_frame')
+            return
+        if not all(math.isfinite(v) for v in pos):
+            self._reject(key, 'non_finite')
+            return
+        stamp_ns = time_to_ns(msg.header.stamp)
+        old = self._targets.get(target_id)
+        if old is not None and old.stamp_ns == stamp_ns:
+            return  # a re-publication of the same tick
+        self._counters.accept(key)
+        self._targets[target_id] = _TargetSample(stamp_ns, pos)
+        self._velocity[target_id].add(stamp_ns * 1e-9, pos)
+
+    def _on_peer_tactic(self, uav_id: int, msg: TacticDecision) -> None:
+        key = f'uav{uav_id}/tactic'
+        pos = point_tuple(msg.position)
+        if msg.uav_id != uav_id:
+            self._reject(key, 'wrong_uav_id')
+            return
+        if msg.header.frame_id != 'world':
+            self._reject(key, 'wrong_frame')
+            return
+        if not all(math.isfinite(v) for v in pos) or math.isinf(msg.distance_m):
+            self._reject(key, 'non_finite')
+            return
+        if msg.tactic not in (FORMATION, ENCIRCLEMENT):
+            self._reject(key, 'bad_tactic')
+            return
+        self._counters.accept(key)
+        self._peers[uav_id].append(PeerRecord(
+            time_to_ns(msg.header.stamp), uav_id, bool(msg.wish), float(msg.distance_m),
+            int(msg.tactic), int(msg.target_id) if msg.target_known else 0, pos))
+
+    def _on_controller_state(self, msg: ControllerState) -> None:
+        if msg.uav_id != self._uav_id:
+            self._reject('controller_state', 'wrong_uav_id')
+            return
+        self._counters.accept('controller_state')
+        self._controller_state = msg
+
+    def _on_own_tactic(self, msg: TacticDecision) -> None:
+        if self._published == 0 and msg.uav_id == self._uav_id:
+            self._previous_own = msg  # a previous incarnation's last decision
+
+    def _on_mission_start(self, msg: Header) -> None:
+        self._mission_start_ns = time_to_ns(msg.stamp)
+
+    def _on_packet(self, msg: TargetPacket) -> None:
+        try:
+            packet = packet_from_msg(msg)
+        except (TypeError, ValueError):
+            self._reject(PACKETS_KEY, 'malformed')
+            return
+        now_ns = self._now_ns()
+        if not self._faults.push(packet, self._mission_s(now_ns)):
+            self._counters.count(f'fault_dropped/{PACKETS_KEY}')
+        self._drain_packets(now_ns)
+
+    # ---- packets ---------------------------------------------------------------------------
+
+    def _drain_packets(self, now_ns: int) -> None:
+        for packet in self._faults.pop_due(self._mission_s(now_ns)):
+            self._handle_packet(packet, now_ns)
+
+    def _handle_packet(self, packet: Packet, now_ns: int) -> None:
+        if self._own_position is None:
+            self._counters.count(f'ignored/{PACKETS_KEY}/no_own_odom')
+            return
+        result = self._filter.receive(packet, self._own_position, now_ns * 1e-9)
+        if result.verdict == ACCEPTED:
+            self._counters.accept(PACKETS_KEY)
+            self._estimates.update(packet)
+            if result.relay is not None:
+                self._packet_pub.publish(packet_to_msg(result.relay))
+                self._counters.count(f'relayed/{PACKETS_KEY}')
+        elif result.verdict == REJECTED:
+            self._reject(PACKETS_KEY, result.cause, f' (sender {packet.sender_id}, relay '
+                         f'{packet.relay_id}, seq {packet.seq})')
+        elif result.verdict == DUPLICATE:
+            self._counters.duplicate(PACKETS_KEY)
+        elif result.verdict == OUT_OF_RANGE:
+            self._counters.out_of_range(PACKETS_KEY)
+        else:
+            self._counters.count(f'own_copy/{PACKETS_KEY}')
+
+    def _sense(self, stamp_ns: int, own: tuple[float, float, float]) -> None:
+        """Sense the targets within the sensing radius; send the packets that are due."""
+        for spec in self._cfg.targets:
+            sample = self._targets.get(spec.target_id)
+            sensed = (sample is not None and sample.stamp_ns <= stamp_ns
+                      and self._mission_s(sample.stamp_ns) >= spec.appear_s
+                      and horizontal_distance_m(sample.position_m, own)
+                      < self._cfg.sensing_radius_m)
+            if sample is None or not self._sender.due(spec.target_id, sensed,
+                                                      sample.stamp_ns * 1e-9):
+                continue
+            packet = self._sender.make(
+                spec.target_id, sample.stamp_ns, sample.position_m,
+                self._velocity[spec.target_id].velocity(), own, spec.threat, spec.importance)
+            self._filter.record_own(packet)
+            self._estimates.update(packet)
+            self._packet_pub.publish(packet_to_msg(packet))
+            self._counters.count(f'sent/{PACKETS_KEY}')
+
+    # ---- decisions -------------------------------------------------------------------------
+
+    def _on_tick(self) -> None:
+        tick = self._pending_tick_ns
+        if tick is None or tick == self._answered_tick_ns:
+            return
+        if self._decide(tick):
+            self._answered_tick_ns = tick
+
+    def _on_relatch_timer(self) -> None:
+        if self._core is not None:
+            self._relatch_timer.cancel()
+            return
+        if self._lockstep and self._pending_tick_ns is not None:
+            self._on_tick()
+
+    def _on_decision_timer(self) -> None:
+        if self._own_position is None:
+            return
+        self._drain_packets(self._now_ns())
+        self._decide(self.get_clock().now().nanoseconds)
+
+    def _relatch(self, now_ns: int) -> bool:
+        """Build the decision core, re-latching from the controller's state; False: wait."""
+        waited = time.monotonic() - self._start_steady
+        state = self._controller_state
+        others_on_own_topic = self.count_publishers(self._tactic_pub.topic_name) > 1
+        ready = state is not None and (self._previous_own is not None
+                                       or not others_on_own_topic)
+        if not ready and waited < self._cfg.relatch_wait_s:
+            return False
+        prev = self._previous_own
+        encircling_modes = (ControllerState.MODE_BLENDING, ControllerState.MODE_ENCIRCLEMENT)
+        latched = ((state is not None and state.mode in encircling_modes)
+                   or (prev is not None and prev.tactic == ENCIRCLEMENT))
+        target_id = 0
+        if latched:
+            if prev is not None and prev.tactic == ENCIRCLEMENT:
+                since_ns = time_to_ns(prev.tactic_since)
+                target_id = int(prev.target_id)
+                source = 'previous decision'
+            elif state is not None:
+                blend = state.blend if state.mode == ControllerState.MODE_BLENDING else 1.0
+                blend = min(max(blend if math.isfinite(blend) else 1.0, 0.0), 1.0)
+                since_ns = max(0, time_to_ns(state.header.stamp)
+                               - s_to_ns(blend * self._cfg.blend_time_s))
+                source = f'controller state (mode {state.mode}, blend {blend:.3f})'
+            else:  # unreachable: latched needs a state or a previous decision
+                since_ns, source = now_ns, 'start'
+            self.get_logger().info(
+                f're-latched ENCIRCLEMENT from the {source}: tactic_since '
+                f'{since_ns * 1e-9:.3f} s, target {target_id or "(first known)"}')
+        elif prev is not None:
+            since_ns = time_to_ns(prev.tactic_since)
+        else:
+            since_ns = now_ns
+        if prev is not None and prev.target_known and math.isfinite(prev.target_position.x):
+            self._estimates.seed(TargetEstimate(
+                int(prev.target_id), time_to_ns(prev.target_stamp) * 1e-9,
+                point_tuple(prev.target_position), vector_tuple(prev.target_velocity),
+                float(prev.threat), float(prev.importance), 0, time_to_ns(prev.target_stamp)))
+        self._latched_target_id = target_id
+        self._core = DecisionCore(
+            self._uav_id, self._decision_cfg, tactic=ENCIRCLEMENT if latched else FORMATION,
+            tactic_since_s=since_ns * 1e-9, latched_target_id=target_id, now_s=now_ns * 1e-9)
+        return True
+
+    def _peer_inputs(self, tick_ns: int, own: tuple[float, float, float]) -> list[PeerRecord]:
+        """Return the newest usable record of each peer within the communication radius."""
+        out = []
+        timeout_ns = s_to_ns(self._cfg.target_timeout_s)
+        for records in self._peers.values():
+            for rec in reversed(records):
+                if self._lockstep and rec.stamp_ns >= tick_ns:
+                    continue  # this tick's decision of the peer: not used (determinism)
+                if tick_ns - rec.stamp_ns <= timeout_ns and horizontal_distance_m(
+                        rec.position_m, own) <= self._cfg.communication_radius_m:
+                    out.append(rec)
+                break
+        return out
+
+    def _decide(self, tick_ns: int) -> bool:
+        """Decide and publish the TacticDecision of tick ``tick_ns``; False: not yet."""
+        own = self._own_position
+        if own is None:
+            return False
+        if self._core is None and not self._relatch(tick_ns):
+            return False
+        core = self._core
+        if core is None:
+            return False
+        now_s = tick_ns * 1e-9
+        if core.tactic == ENCIRCLEMENT and self._latched_target_id:
+            est = self._estimates.get(self._latched_target_id)
+            if est is not None and (now_s - est.stamp_s > self._cfg.target_timeout_s
+                                    or est.stamp_s > now_s):
+                est = None
+        else:
+            est = self._estimates.select(own, now_s, self._latched_target_id, max_stamp_s=now_s)
+        spec = self._cfg.target(est.target_id) if est is not None else None
+        capacity = spec.max_encirclers if spec is not None else 0
+        if core.tactic == FORMATION and est is not None \
+                and capacity != core.config.max_encirclers:
+            core = self._core = DecisionCore(
+                self._uav_id, dataclasses.replace(self._decision_cfg, max_encirclers=capacity),
+                tactic=FORMATION, tactic_since_s=core.tactic_since_s)
+        peers = self._peer_inputs(tick_ns, own)
+        if est is not None:
+            distance = horizontal_distance_m(est.position_m, own)
+            output = self._fuzzy.output(est.threat, est.importance, distance)
+            self_wish = wish(output)
+            # Peers deciding on the same target; an encircling peer that knows no target (e.g.
+            # re-latched after a restart, before its first packet) still holds its place.
+            others = [PeerTactic(p.uav_id, p.wish, p.distance_m, p.tactic)
+                      for p in peers if p.target_id == est.target_id
+                      or (p.tactic == ENCIRCLEMENT and p.target_id == 0)]
+            # Rank like with like: the peers' decisions are those of the previous tick, so this
+            # UAV ranks itself with its own previous (published) wish and distance too. Every
+            # node then ranks on the same data and at most `capacity` UAVs switch at one tick.
+            # The gate below uses the current distance. No previous decision on this target yet:
+            # no claim this tick.
+            last = self._last_decision
+            if last is not None and last.target_id == est.target_id:
+                rank_wish, rank_distance = last.wish, last.distance_m
+            else:
+                rank_wish, rank_distance = False, math.nan
+            wins = core.tactic == ENCIRCLEMENT or capacity_rule(
+                self._uav_id, rank_wish, rank_distance, FORMATION, others, capacity)
+            # The capacity verdict is already in `wins`; the core adds the gate and the latch.
+            decision = core.step(now_s, est.target_id, est.stamp_s, distance,
+                                 self_wish and wins, [])
+        else:
+            distance = output = math.nan
+            self_wish = False
+            others = []
+            decision = core.step(now_s, 0, None, math.nan, False, [])
+        if decision.changed:
+            self.get_logger().info(
+                f'tactic {"ENCIRCLEMENT" if decision.tactic == ENCIRCLEMENT else "FORMATION"} '
+                f'at {now_s:.3f} s (target {est.target_id if est else 0}, d {distance:.2f} m)')
+        self._latched_target_id = decision.latched_target_id
+        encircling = sum(1 for p in others if p.tactic == ENCIRCLEMENT) + (
+            1 if decision.tactic == ENCIRCLEMENT else 0)
+        if est is None:
+            msg = tactic_decision_msg(
+                stamp_ns=tick_ns, uav_id=self._uav_id, tactic=decision.tactic,
+                tactic_since_ns=s_to_ns(decision.tactic_since_s), wish=False, position_m=own,
+                encircling_count=encircling)
+        else:
+            msg = tactic_decision_msg(
+                stamp_ns=tick_ns, uav_id=self._uav_id, tactic=decision.tactic,
+                tactic_since_ns=s_to_ns(decision.tactic_since_s), wish=self_wish,
+                position_m=own, fuzzy_output=output, target_id=est.target_id,
+                threat=est.threat, importance=est.importance, distance_m=distance,
+                target_position_m=est.position_m, target_velocity_mps=est.velocity_mps,
+                target_stamp_ns=est.stamp_ns, encircling_count=encircling, capacity=capacity)
+        self._tactic_pub.publish(msg)
+        self._published += 1
+        self._last_decision = PeerRecord(tick_ns, self._uav_id, self_wish, distance,
+                                         decision.tactic, est.target_id if est else 0, own)
+        self._counters.set_value('tactic', 'ENCIRCLEMENT' if decision.tactic else 'FORMATION')
+        return True
+
+    # ---- diagnostics -----------------------------------------------------------------------
+
+    def _reject(self, topic: str, cause: str, detail: str = '') -> None:
+        self._counters.reject(topic, cause)
+        self.get_logger().warning(f'rejected a message on {topic}: {cause}{detail}',
+                                  throttle_duration_sec=1.0)
+
+    def _publish_diagnostics(self) -> None:
+        self._counters.set_value('fault_delayed_queue', len(self._faults))
+        level = DiagnosticStatus.OK if self._counters.rejected_total() == 0 \
+            else DiagnosticStatus.WARN
+        self._counters.publish(level=level)
 
 
 def main(args: list[str] | None = None) -> int:
-    """Say that this executable is not implemented yet and exit with status 2."""
-    print('tactic_decision is not implemented yet (issue 4)', file=sys.stderr)
-    return 2
+    """Run the tactic_decision node; return 1 when its configuration is invalid."""
+    rclpy.init(args=args)
+    node = None
+    status = 0
+    try:
+        node = TacticDecisionNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ValueError as exc:  # ScenarioError, RuleBaseError, a bad uav_id: refuse to start
+        print(f'tactic_decision: {exc}', file=sys.stderr)
+        status = 1
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return status
 
 
 if __name__ == '__main__':

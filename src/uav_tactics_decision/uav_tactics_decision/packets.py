@@ -63,7 +63,7 @@ OWN_COPY = 'own_copy'
 
 REJECT_CAUSES = (
     'wrong_frame',             # header.frame_id is not the world frame
-    'non_finite',              # a NaN or infinite stamp, position, velocity, threat or importance
+    'non_finite',              # a NaN or infinite position, velocity, threat or importance
     'threat_out_of_range',     # threat outside [0, 1]
     'importance_out_of_range',  # importance outside [0, 1]
     'unknown_sender',          # sender_id is not a UAV of the scenario
@@ -90,8 +90,9 @@ class Packet:
     """
     One copy of a target packet (the fields of uav_tactics_msgs/TargetPacket).
 
-    ``stamp_s``: when the target was sensed [s, ROS time]; positions in [m, world], velocity in
-    [m/s, world]. ``key`` is the replay key ``(sender_id, boot_id, seq)``.
+    ``stamp_ns``: when the target was sensed [ns, ROS time], kept exact so that a relayed copy
+    carries the sender's stamp bit for bit; positions in [m, world], velocity in [m/s, world].
+    ``key`` is the replay key ``(sender_id, boot_id, seq)``.
     """
 
     sender_id: int
@@ -100,13 +101,18 @@ class Packet:
     relay_id: int
     hops: int
     target_id: int
-    stamp_s: float
+    stamp_ns: int
     position_m: tuple[float, float, float]
     velocity_mps: tuple[float, float, float]
     relay_position_m: tuple[float, float, float]
     threat: float
     importance: float
     frame_id: str = 'world'
+
+    @property
+    def stamp_s(self) -> float:
+        """Return the sensing stamp [s]."""
+        return self.stamp_ns * 1e-9
 
     @property
     def key(self) -> tuple[int, int, int]:
@@ -231,7 +237,7 @@ class PacketFilter:
             return 'wrong_frame'
         if not (_finite(packet.position_m) and _finite(packet.velocity_mps)
                 and _finite(packet.relay_position_m)
-                and _finite((packet.stamp_s, packet.threat, packet.importance))):
+                and _finite((packet.threat, packet.importance))):
             return 'non_finite'
         if not 0.0 <= packet.threat <= 1.0:
             return 'threat_out_of_range'
@@ -355,17 +361,17 @@ class PacketSender:
             return True
         return stamp_s - last >= self._period_s - self._TOLERANCE_S
 
-    def make(self, target_id: int, stamp_s: float, position_m: tuple[float, float, float],
+    def make(self, target_id: int, stamp_ns: int, position_m: tuple[float, float, float],
              velocity_mps: tuple[float, float, float], own_position_m: tuple[float, float, float],
              threat: float, importance: float) -> Packet:
         """Return the next packet (hops 0, this UAV as sender and relay) and mark it sent."""
         if self._seq >= UINT32_MAX:
             raise ValueError('seq exhausted (uint32); restart the node for a new boot_id')
         self._seq += 1
-        self._last_sent_s[target_id] = stamp_s
+        self._last_sent_s[target_id] = stamp_ns * 1e-9
         return Packet(sender_id=self._uav_id, boot_id=self._boot_id, seq=self._seq,
                       relay_id=self._uav_id, hops=0, target_id=int(target_id),
-                      stamp_s=float(stamp_s),
+                      stamp_ns=int(stamp_ns),
                       position_m=tuple(float(v) for v in position_m),  # type: ignore[arg-type]
                       velocity_mps=tuple(float(v) for v in velocity_mps),  # type: ignore[arg-type]
                       relay_position_m=tuple(  # type: ignore[arg-type]
@@ -383,6 +389,7 @@ class TargetEstimate(NamedTuple):
     threat: float
     importance: float
     sender_id: int
+    stamp_ns: int
 
 
 class TargetEstimates:
@@ -398,6 +405,10 @@ class TargetEstimates:
         self._timeout_s = float(target_timeout_s)
         self._by_id: dict[int, TargetEstimate] = {}
 
+    def seed(self, estimate: TargetEstimate) -> None:
+        """Store an estimate directly (a restarted node's previous estimate)."""
+        self._by_id[estimate.target_id] = estimate
+
     def update(self, packet: Packet) -> bool:
         """Store the estimate of an accepted packet; return whether it replaced the stored one."""
         old = self._by_id.get(packet.target_id)
@@ -405,7 +416,7 @@ class TargetEstimates:
             return False
         self._by_id[packet.target_id] = TargetEstimate(
             packet.target_id, packet.stamp_s, packet.position_m, packet.velocity_mps,
-            packet.threat, packet.importance, packet.sender_id)
+            packet.threat, packet.importance, packet.sender_id, packet.stamp_ns)
         return True
 
     def known(self, now_s: float, max_stamp_s: float = math.inf) -> list[TargetEstimate]:

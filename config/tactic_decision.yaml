@@ -1,0 +1,29 @@
+# Defaults of /uav<i>/tactic_decision (uav_tactics_decision/decision_node.py). The launcher adds a per-run
+# params file with uav_id, scenario_file, use_sim_time and lockstep.
+#
+# Precedence: the scenario file's `decision` section (sensing/communication radius, switch distance, target
+# timeout, packet period, hop limit, rule base) is used unless the parameter of the same name below is SET:
+# a value > 0 (hop_limit: >= 0; rulebase_file: non-empty) overrides the scenario. The target table (threat,
+# importance, max_encirclers per target id) and the timing (inner-loop rate, decision period) always come
+# from the scenario.
+/**:
+  ros__parameters:
+    rulebase_file: ''                    # '' = the scenario's decision.rulebase (relative: cwd, then the repo)
+    sensing_radius_m: 0.0                # [m] 0 = scenario
+    communication_radius_m: 0.0          # [m] 0 = scenario
+    switch_distance_m: 0.0               # [m] 0 = scenario
+    target_timeout_s: 0.0                # [s] 0 = scenario
+    packet_period_s: 0.0                 # [s] 0 = scenario
+    hop_limit: -1                        # -1 = scenario
+    stamp_future_tolerance_s: 1.0        # [s] packets stamped later than now + this are rejected
+    relatch_wait_s: 1.0                  # [s, wall] longest wait for the controller's state before deciding
+    blend_time_s: 5.0                    # [s] the controller's t_sm (tactic_since when re-latching)
+    velocity_window_s: 1.0               # [s] least-squares window of a sensed target's velocity
+    # Receive-path fault of target packets (issue 7; off by default): each received copy is dropped with
+    # fault_packet_loss_probability, the rest are handed on fault_packet_delay_s later (ROS time), during
+    # mission time [fault_start_s, fault_start_s + fault_duration_s) (duration 0: until the end).
+    fault_packet_loss_probability: 0.0
+    fault_packet_delay_s: 0.0            # [s]
+    fault_seed: 0
+    fault_start_s: 0.0                   # [s]
+    fault_duration_s: 0.0                # [s]
