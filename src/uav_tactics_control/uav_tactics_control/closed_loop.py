@@ -291,6 +291,10 @@ class ClosedLoop:
         The simulated plant (default: ``model``; e.g. ``model.perturbed(...)``).
     cores : mapping | None
         Pre-built cores (uav_id -> UavControlCore); built from ``model``/``config`` when None.
+    restarts_s : mapping | None
+        uav_id -> mission time at which its core is replaced by a fresh one (a restarted node: it
+        knows only its tactic input, ``tactic_since`` included, and the peers); rounded up to an
+        MPC tick.
 
     """
 
@@ -298,7 +302,9 @@ class ClosedLoop:
                  initial_positions_m: Mapping[int, Sequence[float]],
                  targets: Sequence[TargetSpec], decide: Decider, sim: SimConfig | None = None,
                  plant: PlantModel | None = None,
-                 cores: Mapping[int, UavControlCore] | None = None) -> None:
+                 cores: Mapping[int, UavControlCore] | None = None,
+                 restarts_s: Mapping[int, float] | None = None) -> None:
+        self.restarts_s = dict(restarts_s or {})
         self.model = model
         self.config = config
         self.mission = mission
@@ -377,6 +383,7 @@ class ClosedLoop:
         switch_times: dict[int, float] = {}
         needed: dict[int, set[int]] = {uav: set() for uav in ids}
         cores = [self.cores[uav] for uav in ids]
+        restarts = dict(self.restarts_s)
         inputs = np.zeros((n, 2))
         buf = np.zeros((n, 4))
         state = self.state
@@ -388,6 +395,13 @@ class ClosedLoop:
             t = k * dt
             meas = state + meas_noise[k] if meas_noise is not None else state
             if k % self._mpc_every == 0:
+                for uav, t_restart in list(restarts.items()):
+                    if t >= t_restart:
+                        row = ids.index(uav)
+                        cores[row] = UavControlCore(uav, self.model, self.config, self.mission)
+                        self.cores[uav] = cores[row]
+                        needed[uav] = set()
+                        del restarts[uav]
                 targets_now = t0 + tv * t
                 sim_state = SimState(t, ids, state[:, :2].copy(), state[:, 2:].copy(),
                                      targets_now, tv.copy(), appears <= t, dict(tactics),

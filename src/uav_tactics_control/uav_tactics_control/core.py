@@ -224,7 +224,7 @@ class ControlConfig:
     def osqp_settings(self) -> dict:
         """Return the OSQP settings dict."""
         return {'eps_abs': self.osqp_eps_abs, 'eps_rel': self.osqp_eps_rel,
-                'polish': self.osqp_polish, 'max_iter': self.osqp_max_iter}
+                'polishing': self.osqp_polish, 'max_iter': self.osqp_max_iter}
 
 
 @dataclass(frozen=True)
@@ -501,12 +501,15 @@ class UavControlCore:
             return MODE_FAILSAFE
         if self._mode is None or self._mode == MODE_HOVER:
             return self._mode
-        lam = self.blend_at(t_s)
-        if lam >= 1.0:
-            return MODE_ENCIRCLEMENT
-        if lam <= 0.0:
-            return MODE_FORMATION
-        return MODE_BLENDING
+        return self._mode_for(self.blend_at(t_s))
+
+    def _mode_for(self, lam: float) -> int:
+        # A blend in progress is BLENDING from its first instant (lambda = 0 at t_s) to its end.
+        if self._blend_dir > 0:
+            return MODE_BLENDING if lam < 1.0 else MODE_ENCIRCLEMENT
+        if self._blend_dir < 0:
+            return MODE_BLENDING if lam > 0.0 else MODE_FORMATION
+        return MODE_ENCIRCLEMENT if self._encircling else MODE_FORMATION
 
     # ------------------------------------------------------------------ roles
     def _update_latches(self, tactic: int, peers: Mapping[int, PeerInfo], t_s: float) -> None:
@@ -714,8 +717,7 @@ class UavControlCore:
             self._blend_dir = 0
         if self._blend_dir > 0 and lam >= 1.0:
             self._blend_dir = 0
-        mode = (MODE_ENCIRCLEMENT if lam >= 1.0 else MODE_FORMATION if lam <= 0.0
-                else MODE_BLENDING)
+        mode = self._mode_for(lam)
         if self._rejoining:
             dist = float(np.hypot(*(own[:2] - self.mission.slot_position(self.uav_id, t_s))))
             if dist <= cfg.rejoin_distance_m and lam <= 0.0:
@@ -727,7 +729,10 @@ class UavControlCore:
         statuses = []
         ok = True
         solve_us = 0.0
-        if lam < 1.0:
+        # Both controllers run while a blend is in progress (from t_s on, SPEC §5).
+        run_formation = lam < 1.0 or self._blend_dir < 0
+        run_encirclement = (lam > 0.0 or self._blend_dir > 0) and target is not None
+        if run_formation:
             f_ok, f_status, f_us, f_cost, sep_err = self._formation_step(
                 t_s, own, roles, peers, forced)
             ok &= f_ok
@@ -740,7 +745,7 @@ class UavControlCore:
         else:
             self._u_form = None
             self._form_plan = None
-        if lam > 0.0 and target is not None:
+        if run_encirclement:
             e_ok, e_status, e_us, e_cost = self._encirclement_step(own, target, peers, forced, out)
             ok &= e_ok
             statuses.append('encirclement:' + e_status)
@@ -891,8 +896,11 @@ class UavControlCore:
             self._u_enc = self._enc_plan[self._enc_plan_age].copy()
         else:
             # Saturated PD on the linearised polar model: bounded, stable around (R_D, w_Di).
+            # Rate-limited like the QP's input, so the set-point does not jump either.
             u1 = -0.5 * (r - cfg.radius_desired_m) - 1.2 * r_dot
             u2 = -1.0 * (phi_dot - w_di)
+            u1 = clip(u1, float(u_prev[0]) - du1, float(u_prev[0]) + du1)
+            u2 = clip(u2, float(u_prev[1]) - du2, float(u_prev[1]) + du2)
             self._u_enc = np.array([clip(u1, -cfg.u1_max_mps2, cfg.u1_max_mps2),
                                     clip(u2, -cfg.u2_max_radps2, cfg.u2_max_radps2)])
         return False, status, sol.qp.solve_time_us, NAN

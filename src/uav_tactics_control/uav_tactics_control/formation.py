@@ -260,7 +260,8 @@ class FormationMpc:
         np.subtract(-self.max_speed_mps, speed_free, out=qp.lower[n + 6 * m:n + 10 * m])
         count = 0 if not encirclers else min(len(encirclers), self.max_peers)
         if count or self._sep_active:
-            self._set_separation(encirclers[:count] if count else [], out[12 * m:14 * m])
+            self._set_separation(encirclers[:count] if count else [], out[12 * m:14 * m],
+                                 own_state)
         result = qp.solve()
         if result.ok:
             z = result.z
@@ -271,13 +272,13 @@ class FormationMpc:
                                  np.tile(u_prev_m, (m, 1)), float('nan'))
 
     def _set_separation(self, encirclers: list[tuple[FloatArray, FloatArray]],
-                        pos_free: FloatArray) -> None:
+                        pos_free: FloatArray, own_state: FloatArray) -> None:
         m = self.horizon
         n = self._n
         n_u = self._n_u
         qp = self._qp
         a = self._a
-        own = pos_free[0:2]
+        own = own_state[0:2]
         for peer in range(self.max_peers):
             row0 = self._sep_row0 + peer * m
             if peer < len(encirclers):

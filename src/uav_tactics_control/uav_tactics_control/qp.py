@@ -8,6 +8,7 @@ and ``lower[n:] <= A z <= upper[n:]``. The caller writes ``f``, ``lower`` and ``
 """
 
 from dataclasses import dataclass
+import math
 import time
 
 import numpy as np
@@ -113,7 +114,7 @@ class DenseQp:
             pattern.data = a_full[self._rows, self._cols].copy()
             self._a_pattern = pattern
             p_upper = sp.triu(sp.csc_matrix(h), format='csc')
-            settings = {'verbose': False, 'eps_abs': 1e-6, 'eps_rel': 1e-6, 'polish': True,
+            settings = {'verbose': False, 'eps_abs': 1e-6, 'eps_rel': 1e-6, 'polishing': True,
                         'warm_starting': True, 'max_iter': 4000}
             settings.update(osqp_settings or {})
             self._osqp = osqp.OSQP()
@@ -131,7 +132,10 @@ class DenseQp:
         """
         self.constraints[...] = constraints
         if self.solver == 'daqp':
-            self._daqp.update(A=self.constraints)
+            # A new matrix invalidates the warm-start active set (DAQP 0.11 can return a wrong,
+            # NaN-valued solution when the rows of an active constraint change): start cold.
+            self._sense[:] = 0
+            self._daqp.update(A=self.constraints, sense=self._sense)
         else:
             a_full_vals = np.empty(len(self._rows))
             eye_part = self._rows < self.n
@@ -155,7 +159,7 @@ class DenseQp:
             self._daqp.update(f=self.f, bupper=self.upper, blower=self.lower)
             z, fval, flag, info = self._daqp.solve()
             elapsed = time.perf_counter() - t0
-            ok = flag > 0 and bool(np.all(np.isfinite(z)))
+            ok = flag > 0 and math.isfinite(fval) and bool(np.all(np.isfinite(z)))
             status = _DAQP_STATUS.get(int(flag), f'exitflag_{int(flag)}')
             return QpResult(ok, status, z, float(fval) if ok else float('nan'),
                             elapsed * 1e6, float(info['solve_time']) * 1e6)
