@@ -103,7 +103,9 @@ class Graph:
 
     def start(self, uav_id: int, scenario: Path, rulebase: Path,
               cli_args: list[str] | None = None, **params: object) -> TacticDecisionNode:
-        overrides = [Parameter('use_sim_time', value=True), Parameter('uav_id', value=uav_id),
+        use_sim_time = bool(params.pop('use_sim_time', True))
+        overrides = [Parameter('use_sim_time', value=use_sim_time),
+                     Parameter('uav_id', value=uav_id),
                      Parameter('scenario_file', value=str(scenario)),
                      Parameter('rulebase_file', value=str(rulebase)),
                      Parameter('relatch_wait_s', value=0.2)]
@@ -436,3 +438,34 @@ def test_scenario_values_and_parameter_precedence(graph, tmp_path, rulebase_file
     assert dict(cfg.sources)['communication_radius_m'] == 'parameter'
     assert dict(cfg.sources)['sensing_radius_m'] == 'scenario'
     assert copy.copy(node.boot_id) > 1_600_000_000 * NS  # system time [ns], not the ROS clock
+
+
+def test_free_running_timer_and_bad_odometry(graph, tmp_path, rulebase_file):
+    scenario = _scenario(tmp_path, {1: (17.0, 2.0)}, (20.0, 2.0))
+    node = graph.start(1, scenario, rulebase_file, use_sim_time=False)
+    clock = node.get_clock()
+
+    calls = [0]
+
+    def publish() -> None:
+        # Odometry is depth 1: publish one own sample per spin, every third one bad.
+        now = clock.now().nanoseconds * 1e-9
+        graph.publish_odom('/target1/odom', now, (20.0, 2.0))
+        calls[0] += 1
+        if calls[0] % 6 == 2:
+            graph.publish_odom('/uav1/odom', now, (math.nan, 2.0))
+        elif calls[0] % 6 == 4:
+            graph.publish_odom('/uav1/odom', now, (17.0, 2.0), frame_id='map')
+        else:
+            graph.publish_odom('/uav1/odom', now, (17.0, 2.0))
+
+    # On a ROS-time timer the node decides with the newest data, stamped with its clock.
+    assert graph.spin_until(lambda: any(m.target_known for m in graph.tactics[1]), every=publish)
+    msg = next(m for m in graph.tactics[1] if m.target_known)
+    assert abs(_stamp_s(msg.header.stamp) - clock.now().nanoseconds * 1e-9) < 5.0
+    assert msg.distance_m == pytest.approx(3.0) and msg.wish
+    counters = graph.fresh_counters(
+        '/uav1/tactic_decision',
+        lambda c: 'rejected/odom/non_finite' in c and 'rejected/odom/wrong_frame' in c)
+    assert int(counters['accepted/odom']) >= 1
+    assert all(math.isfinite(m.position.x) for m in graph.tactics[1])
