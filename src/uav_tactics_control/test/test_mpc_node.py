@@ -89,6 +89,7 @@ class StandIn(Node):
         self.states: list[ControllerState] = []
         self.diagnostics: list[DiagnosticArray] = []
         self.publish_own_odom = True
+        self.publish_own_tactic = True
         self.clock_pub = self.create_publisher(Clock, '/clock', CLOCK_QOS)
         self.odom_pubs = {i: self.create_publisher(Odometry, f'/uav{i}/odom', ODOM_QOS)
                           for i in (1, 2)}
@@ -160,7 +161,8 @@ class StandIn(Node):
                 self.odom_pubs[uav].publish(self.odometry(uav))
         if self.k % MPC_EVERY == 0:
             for uav in (1, 2):
-                self.tactic_pubs[uav].publish(self.tactic(uav))
+                if uav != UAV or self.publish_own_tactic:
+                    self.tactic_pubs[uav].publish(self.tactic(uav))
         self.clock_pub.publish(Clock(clock=_time(self.t_ns)))
 
     def integrate(self) -> None:
@@ -334,6 +336,10 @@ def test_mission_modes_peers_restart_and_stale_odometry(graph: Graph) -> None:
                and math.isnan(m.separation_error_m) for m in enc)
     form = [m for m in s.states if m.mode == ControllerState.MODE_FORMATION and m.solver_ok]
     assert form and all(math.isnan(m.radius_m) and m.reference_uav_id == 1 for m in form)
+    # A ControllerState at every MPC tick (and more on mode changes).
+    mpc_ticks = {k * MPC_EVERY * TICK_NS for k in range(s.k // MPC_EVERY + 1)}
+    assert graph.spin_until(lambda: mpc_ticks <= {_ns(m.header.stamp) for m in s.states},
+                            republish=False), 'a ControllerState missing at an MPC tick'
     # Every tick answered exactly once, so far.
     assert sorted(s.setpoints) == [k * TICK_NS for k in range(s.k + 1)]
     assert all(len(v) == 1 for v in s.setpoints.values())
@@ -447,7 +453,9 @@ def test_bad_odometry_rejected_and_counted(graph: Graph) -> None:
     bad = {'non_finite': lambda m: setattr(m.pose.pose.position, 'x', float('nan')),
            'frame_id': lambda m: setattr(m.header, 'frame_id', 'map'),
            'child_frame_id': lambda m: setattr(m, 'child_frame_id', 'uav9/base_link'),
-           'stamp_future': lambda m: setattr(m.header, 'stamp', _time(s.t_ns + 5 * 10**9))}
+           'stamp_future': lambda m: setattr(m.header, 'stamp', _time(s.t_ns + 5 * 10**9)),
+           'stamp_too_old': lambda m: setattr(m.header, 'stamp', _time(s.t_ns - 14 * 10**8)),
+           'bad_quaternion': lambda m: setattr(m.pose.pose.orientation, 'w', 0.5)}
     node = graph.controller
     name = node.get_fully_qualified_name()
     for cause, spoil in bad.items():
@@ -472,3 +480,114 @@ def test_bad_odometry_rejected_and_counted(graph: Graph) -> None:
     graph.run_until(2.5)
     assert all(m.mode != ControllerState.MODE_FAILSAFE for m in s.states), 'bad data used'
     _assert_valid_setpoints(s.setpoints)
+
+
+def test_sim_time_jump_backwards_gives_bad_input_failsafe(graph: Graph) -> None:
+    s = graph.stand_in
+    graph.start()
+    graph.run_until(1.5)
+    s.k = 10  # the sim restarted: sim time and odometry stamps jump back to 0.2 s
+    s.setpoints.clear()
+    for _ in range(10):
+        s.publish_tick()
+        t_ns = s.t_ns
+        assert graph.spin_until(lambda: t_ns in s.setpoints), 'ticks after the jump unanswered'
+        s.integrate()
+    assert graph.spin_until(lambda: s.states[-1].reason == ControllerState.REASON_BAD_INPUT,
+                            republish=False)
+    assert s.states[-1].mode == ControllerState.MODE_FAILSAFE
+    assert graph.controller._counters.get('time_jumps_backwards') >= 1
+    _assert_valid_setpoints(s.setpoints)
+
+
+@pytest.mark.parametrize('graph', [{'target_timeout_s': 1.0}], indirect=True)
+def test_silent_decision_node_tactic_kept_for_target_timeout(graph: Graph) -> None:
+    s = graph.stand_in
+    graph.start()
+    graph.run_until(4.6)  # encircling since 4.0 s; the last decision is stamped 4.5 s
+    assert graph.spin_until(lambda: s.states[-1].mode == ControllerState.MODE_ENCIRCLEMENT,
+                            republish=False)
+    s.publish_own_tactic = False
+    graph.run_until(5.9)
+    kept = [m.mode for m in s.states if 4.6e9 <= _ns(m.header.stamp) <= 5.9e9]
+    assert kept and all(m == ControllerState.MODE_ENCIRCLEMENT for m in kept), kept
+    graph.run_until(6.6)  # expired at 5.5 s, seen at the 6.0 s MPC tick: blending back
+    assert graph.spin_until(lambda: _ns(s.states[-1].header.stamp) >= 6.0e9, republish=False)
+    left = [m.mode for m in s.states if _ns(m.header.stamp) >= 6.0e9]
+    assert left[0] == ControllerState.MODE_BLENDING, left
+    assert graph.controller._counters.get('tactic_expired') == 1
+    _assert_valid_setpoints(s.setpoints)
+    assert _max_step_per_window(s.setpoints) <= 0.5
+
+
+@pytest.mark.parametrize('graph', [{'lockstep': False}], indirect=True)
+def test_free_running_ticks_on_the_ros_clock(graph: Graph) -> None:
+    s = graph.stand_in
+    graph.wait_matched()
+    s.start_pub.publish(Header(stamp=_time(0), frame_id='world'))
+    for _ in range(int(2.0 * RATE_HZ)):
+        # A free-running sim never waits; here each clock tick is given time to be answered.
+        s.publish_tick()
+        t_ns = s.t_ns
+        graph.spin_until(lambda: t_ns in s.setpoints, timeout_s=0.5, republish=False)
+        s.integrate()
+    answered = [k for k in range(s.k) if k * TICK_NS in s.setpoints]
+    assert len(answered) >= 0.9 * s.k, f'{len(answered)} of {s.k} ticks answered'
+    modes = _modes(s.states)
+    assert ControllerState.MODE_FORMATION in modes, modes
+    _assert_valid_setpoints(s.setpoints)
+
+
+def test_lab_system_clock_hovers_then_follows_the_mission(
+        context: Context, scenario_file: Path) -> None:
+    params = [Parameter('uav_id', value=UAV),
+              Parameter('scenario_file', value=str(scenario_file)),
+              Parameter('lockstep', value=False), Parameter('start_wait_s', value=0.2)]
+    node = MpcControllerNode(context=context, namespace=f'/uav{UAV}', parameter_overrides=params)
+    peer = Node('lab_stand_in', context=context)
+    executor = SingleThreadedExecutor(context=context)
+    try:
+        executor.add_node(node)
+        executor.add_node(peer)
+        odom_pub = peer.create_publisher(Odometry, f'/uav{UAV}/odom', ODOM_QOS)
+        start_pub = peer.create_publisher(Header, '/mission/start', MISSION_START_QOS)
+        setpoints: list[PointStamped] = []
+        states: list[ControllerState] = []
+        peer.create_subscription(PointStamped, f'/uav{UAV}/setpoint', setpoints.append,
+                                 SETPOINT_QOS)
+        peer.create_subscription(ControllerState, f'/uav{UAV}/controller_state', states.append,
+                                 CONTROLLER_STATE_QOS)
+        clock = peer.get_clock()
+
+        def spin_for(condition, timeout_s: float = WAIT_S) -> bool:
+            end = clock.now().nanoseconds + int(timeout_s * 1e9)
+            next_odom = 0
+            while not condition() and clock.now().nanoseconds < end:
+                now = clock.now().nanoseconds
+                if now >= next_odom:  # mocap at 100 Hz, stamped with the system clock
+                    msg = Odometry()
+                    msg.header.stamp = _time(now)
+                    msg.header.frame_id = 'world'
+                    msg.child_frame_id = f'uav{UAV}/base_link'
+                    msg.pose.pose.position.y = 0.3
+                    msg.pose.pose.position.z = 1.0
+                    msg.pose.pose.orientation.w = 1.0
+                    odom_pub.publish(msg)
+                    next_odom = now + 10_000_000
+                executor.spin_once(timeout_sec=0.005)
+            return condition()
+
+        assert spin_for(lambda: len(setpoints) >= 10), 'no setpoints on the system clock'
+        assert states and states[0].mode == ControllerState.MODE_HOVER
+        assert states[0].failsafe_reason == 'waiting for /mission/start'
+        start_pub.publish(Header(stamp=clock.now().to_msg(), frame_id='world'))
+        assert spin_for(lambda: any(m.mode == ControllerState.MODE_FORMATION for m in states)
+                        and len(setpoints) >= 80)
+        # Setpoint stamps follow the system clock at the inner-loop rate.
+        stamps = [_ns(m.header.stamp) for m in setpoints]
+        assert all(b > a for a, b in zip(stamps, stamps[1:]))
+        assert np.median(np.diff(stamps)) == pytest.approx(TICK_NS, rel=0.25)
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        peer.destroy_node()

@@ -261,14 +261,20 @@ def peer_info(tactic: TacticSample, odom: OdomSample | None, fresh: bool) -> Pee
     return PeerInfo(tactic.tactic, tactic.position_m)
 
 
-def fill_setpoint(msg: PointStamped, stamp_ns: int, x_m: float, y_m: float,
-                  z_m: float) -> PointStamped:
-    """Write a setpoint (X_d, Y_d, Z_d) [m, world] stamped ``stamp_ns`` into ``msg``."""
+def fill_setpoint(msg: PointStamped, stamp_ns: int, x_m: float, y_m: float, z_m: float,
+                  frame_id: str | None = WORLD_FRAME) -> PointStamped:
+    """
+    Write a setpoint (X_d, Y_d, Z_d) [m, world] stamped ``stamp_ns`` into ``msg``.
+
+    ``frame_id`` None leaves the frame as it is (a reused message whose frame is set once).
+    """
     ns_to_time(stamp_ns, msg.header.stamp)
-    msg.header.frame_id = WORLD_FRAME
-    msg.point.x = x_m
-    msg.point.y = y_m
-    msg.point.z = z_m
+    if frame_id is not None:
+        msg.header.frame_id = frame_id
+    point = msg.point
+    point.x = x_m
+    point.y = y_m
+    point.z = z_m
     return msg
 
 

@@ -34,7 +34,8 @@ from rclpy.node import Node
 from std_msgs.msg import Empty, Header
 from std_srvs.srv import Trigger
 from uav_tactics_control import conversions
-from uav_tactics_control.core import ControlConfig, MODE_NAMES, UavControlCore
+from uav_tactics_control.core import (ControlConfig, FORMATION, MODE_NAMES, TacticInput,
+                                      UavControlCore)
 from uav_tactics_control.model import default_models_path, PlantModel
 from uav_tactics_control.ros_common import (CONTROLLER_STATE_QOS, DiagnosticCounters,
                                             EMERGENCY_STOP_QOS, MISSION_START_QOS, ODOM_QOS,
@@ -215,6 +216,7 @@ class MpcControllerNode(Node):
         self._descent: tuple[float, float, float] | None = None  # x, y, z of the descent
         self._descent_is_estop = False
         self._mpc_origin_ns: int | None = None
+        self._tactic_expired_ns = -1
         self._landing = False
         self._landed = False
         self._bad_input = False
@@ -231,6 +233,7 @@ class MpcControllerNode(Node):
         # ---- entities
         self._counters = DiagnosticCounters(self, hardware_id=f'uav{self._uav_id}')
         self._setpoint_msg = PointStamped()
+        self._setpoint_msg.header.frame_id = conversions.WORLD_FRAME
         self._state_msg = ControllerState()
         self._state_header = Header()
         self._state_header.frame_id = conversions.WORLD_FRAME
@@ -479,8 +482,6 @@ class MpcControllerNode(Node):
             chosen = history[0]  # only newer-or-equal ones (a restarted node): use the oldest
             if chosen.stamp_ns > tick_ns:
                 return None
-        if tick_ns - chosen.stamp_ns > self._target_timeout_ns:
-            return None  # the decision node is silent: its last decision has expired
         return chosen
 
     def _reset_after_time_jump(self) -> None:
@@ -502,7 +503,10 @@ class MpcControllerNode(Node):
         own = self._own
         start_ns = self._mission_start_ns
         if own is None:
-            if self._mode != MODE_FAILSAFE or self._reason != REASON_ODOM_STALE:
+            # No odometry ever: say so (once) after the start wait, not at start-up, so that a
+            # restarted controller does not overwrite its predecessor's latched state early.
+            if self._start_waited and (self._mode != MODE_FAILSAFE
+                                       or self._reason != REASON_ODOM_STALE):
                 self._set_mode(tick_ns, MODE_FAILSAFE, REASON_ODOM_STALE, 'no odometry yet',
                                NAN, None)
             return
@@ -584,7 +588,7 @@ class MpcControllerNode(Node):
                 reason = last.reason
                 detail = last.solver_status
         sp = self._safe_setpoint(tick_ns, sp)
-        conversions.fill_setpoint(self._setpoint_msg, tick_ns, sp[0], sp[1], sp[2])
+        conversions.fill_setpoint(self._setpoint_msg, tick_ns, sp[0], sp[1], sp[2], None)
         self._setpoint_pub.publish(self._setpoint_msg)
         if publish_state or mode != self._mode or reason != self._reason:
             with_out = start_ns is not None and (mode != MODE_FAILSAFE
@@ -615,18 +619,32 @@ class MpcControllerNode(Node):
         core = self._core
         own_tactic = self._usable_tactic(self._uav_id, tick_ns)
         start_ns = self._mission_start_ns or 0
-        tactic_in = (None if own_tactic is None
-                     else conversions.tactic_input(own_tactic, start_ns))
+        if own_tactic is None:
+            tactic_in = None
+        elif tick_ns - own_tactic.stamp_ns > self._target_timeout_ns:
+            # The decision node is silent: its last tactic and target estimate have expired.
+            # Leave like a released latch (formation, blending back from the expiry time).
+            expiry_ns = own_tactic.stamp_ns + self._target_timeout_ns
+            tactic_in = TacticInput(FORMATION, 1e-9 * (expiry_ns - start_ns))
+            if self._tactic_expired_ns != own_tactic.stamp_ns:
+                self._tactic_expired_ns = own_tactic.stamp_ns
+                self._counters.count('tactic_expired')
+                self.get_logger().warning(
+                    f'no TacticDecision for {1e-9 * (tick_ns - own_tactic.stamp_ns):.1f} s '
+                    '(> target_timeout_s): FORMATION without a target')
+        else:
+            tactic_in = conversions.tactic_input(own_tactic, start_ns)
         peers = {}
         for peer in self._peer_ids:
             sample = self._usable_tactic(peer, tick_ns)
-            if sample is None:
-                continue
+            if sample is None or tick_ns - sample.stamp_ns > self._target_timeout_ns:
+                continue  # unknown, or its decision node is silent: not a member any more
             odom = self._peer_odom.get(peer)
+            # Fresh: at most odom_timeout_s old; in lockstep only odometry stamped <= t_k counts
+            # (GRAPH.md), free-running the clock may lag the sim's stamps a little.
             fresh = (odom is not None and peer in self._peer_subs
-                     and 0 <= tick_ns - odom.stamp_ns <= self._odom_timeout_ns)
-            if odom is not None and odom.stamp_ns > tick_ns:
-                fresh = False  # only odometry stamped <= t_k (GRAPH.md)
+                     and abs(tick_ns - odom.stamp_ns) <= self._odom_timeout_ns
+                     and not (self._lockstep and odom.stamp_ns > tick_ns))
             peers[peer] = conversions.peer_info(sample, odom, fresh)
         needed = core.needed_peer_odometry(t_s, state, tactic_in, peers)
         self._update_peer_subscriptions(needed)
