@@ -10,6 +10,7 @@ gets the last valid position; both recover without a restart; fake_gumstix is ki
 again and the link reconnects; Ctrl-C on the driver sends the stop command.
 """
 
+import math
 import os
 from pathlib import Path
 import signal
@@ -22,11 +23,14 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped
 from nav_msgs.msg import Odometry
 import pytest
+from qball_driver.driver_core import PARAMETER_NAMES, PARAMETERS
+from qball_driver.driver_node import DriverStartError, QballDriverNode
 from qball_driver.emulator_process import EmulatorProcess
 import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from uav_tactics_control.ros_common import DIAGNOSTICS_QOS, ODOM_QOS, SETPOINT_QOS
 
 pytestmark = pytest.mark.ros
@@ -38,6 +42,10 @@ MOCAP_TIMEOUT_S = 0.2
 STOP_INDEX = 5
 INITIAL = (0.3, -0.4, 1.0)
 STEP = (0.7, -0.7, 1.25)        # dx +0.4, dy -0.3, dz +0.25: distinct signs and sizes
+TARGET_ID = 4
+TARGET = (1.0, 0.5, 0.2)        # ENU [m], moving at TARGET_V [m/s]
+TARGET_V = (0.1, 0.0, 0.0)
+TARGET_ARG = f'{TARGET_ID}:{",".join(map(str, TARGET))}:{",".join(map(str, TARGET_V))}'
 
 
 def free_tcp_port() -> int:
@@ -97,9 +105,11 @@ class Probe(Node):
         super().__init__('hil_probe', context=context)
         self.setpoint: tuple[float, float, float] = INITIAL
         self.odom: list[tuple[float, Odometry]] = []
+        self.target_odom: list[Odometry] = []
         self.diagnostics: dict[str, str] = {}
         self._pub = self.create_publisher(PointStamped, '/uav1/setpoint', SETPOINT_QOS)
         self.create_subscription(Odometry, '/uav1/odom', self._on_odom, ODOM_QOS)
+        self.create_subscription(Odometry, '/target1/odom', self.target_odom.append, ODOM_QOS)
         self.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag,
                                  DIAGNOSTICS_QOS)
         self.create_timer(0.05, self._publish)
@@ -109,6 +119,13 @@ class Probe(Node):
         msg.header.stamp = self.get_clock().now().to_msg()
         msg.header.frame_id = 'world'
         msg.point.x, msg.point.y, msg.point.z = self.setpoint
+        self._pub.publish(msg)
+
+    def publish_once(self, point: tuple[float, float, float]) -> None:
+        """Publish one extra setpoint (e.g. an invalid one) between the periodic ones."""
+        msg = PointStamped()
+        msg.header.frame_id = 'world'
+        msg.point.x, msg.point.y, msg.point.z = point
         self._pub.publish(msg)
 
     def _on_odom(self, msg: Odometry) -> None:
@@ -158,7 +175,8 @@ class Hil:
     def start_motive(self) -> None:
         self.motive = EmulatorProcess('fake_motive', [
             '--command-port', str(self.command_port), '--pose-port', str(self.pose_port),
-            '--up-axis', self.up_axis, '--body', '1:uav1', '--natnet-version', '3.0'],
+            '--up-axis', self.up_axis, '--body', '1:uav1', '--natnet-version', '3.0',
+            '--target', TARGET_ARG],
             cwd=ROOT).start()
         self._procs.append(self.motive)
         self.command_port = int(self.motive.ready['command_port'])
@@ -185,7 +203,7 @@ class Hil:
             'mocap_timeout_s': MOCAP_TIMEOUT_S, 'gumstix_uri': self.gumstix_uri,
             'gumstix_role': self.driver_role, 'gumstix_frame': self.frame,
             'gumstix_stop_index': STOP_INDEX, 'gumstix_backoff_max_s': 0.2,
-            'natnet_connect_retry_s': 0.2}
+            'natnet_connect_retry_s': 0.2, 'target_rigid_body_ids': [TARGET_ID]}
         args = ['--ros-args', '-r', '__ns:=/uav1', '-r', '__node:=qball_driver',
                 '--params-file', str(ROOT / 'config' / 'qball_driver_lab.yaml')]
         for key, value in params.items():
@@ -299,6 +317,16 @@ def test_hil_loop(hil_factory: Callable[..., Hil], up_axis: str, driver_role: st
     q = first.pose.pose.orientation
     assert close_to((q.x, q.y, q.z, abs(q.w)), (0.0, 0.0, 0.0, 1.0), 1e-3)
 
+    # The target rigid body comes out on /target1/odom, in ENU, with its velocity.
+    hil.wait(lambda: len(probe.target_odom) >= 30, 5.0, '/target1/odom')
+    target = probe.target_odom[-1]
+    assert target.child_frame_id == 'target1/base_link'
+    assert close_to(position(target)[1:], TARGET[1:], 0.01), position(target)
+    recent = probe.target_odom[-20:]
+    mean_v = [sum(getattr(m.twist.twist.linear, a) for m in recent) / len(recent)
+              for a in 'xyz']
+    assert close_to(tuple(mean_v), TARGET_V, 0.03), mean_v
+
     # 2. A setpoint step moves the vehicle the right way on every axis.
     probe.setpoint = STEP
     hil.wait(lambda: any(close_to(p, STEP, 1e-6) for p in hil.setpoints_received()), 5.0,
@@ -339,6 +367,18 @@ def test_hil_loop(hil_factory: Callable[..., Hil], up_axis: str, driver_role: st
     hil.wait(lambda: len(probe.odom_after(t_track)) >= 5, 5.0, 'odometry after re-tracking')
     hil.wait(lambda: any(close_to(p, away, 1e-6) for p in hil.setpoints_received(mark)), 3.0,
              'the controller setpoint forwarded again after recovery')
+
+    # A setpoint outside the arena box is clamped and counted; a non-finite one is rejected.
+    mark = len(hil.gumstix.events)
+    probe.publish_once((math.nan, 0.0, 1.0))
+    probe.setpoint = (5.0, -0.2, 1.0)
+    hil.wait(lambda: any(close_to(p, (2.5, -0.2, 1.0), 1e-6)
+                         for p in hil.setpoints_received(mark)), 3.0,
+             'the clamped setpoint (x 5.0 -> 2.5) at fake_gumstix')
+    assert all(p[0] <= 2.5 for p in hil.setpoints_received(mark))
+    hil.wait(lambda: int(hil.diag('out_of_range/setpoint', '0')) >= 1
+             and int(hil.diag('rejected/setpoint/non_finite', '0')) == 1, 3.0,
+             'diagnostics to count the clamped and the rejected setpoint')
 
     # 5. fake_motive stops: odom stops, the driver holds; a new fake_motive is picked up.
     hil.stop_emulator(hil.motive)
@@ -392,3 +432,31 @@ def test_driver_refuses_to_start_without_gumstix_uri(tmp_path: Path) -> None:
         assert 'gumstix_uri is not set' in driver.log()
     finally:
         driver.stop()
+
+
+def test_node_declares_exactly_the_parameter_table() -> None:
+    context = Context()
+    rclpy.init(context=context)
+    node = None
+    try:
+        overrides = [Parameter('gumstix_uri', value='tcpip://127.0.0.1:9')]
+        node = QballDriverNode(context=context, parameter_overrides=overrides)  # not started
+        names = set(node.list_parameters([], 0).names)
+        assert names == set(PARAMETER_NAMES) | {'use_sim_time', 'start_type_description_service'}
+        for spec, desc in zip(PARAMETERS, node.describe_parameters([p.name for p in PARAMETERS])):
+            assert desc.description == spec.description and desc.read_only
+            if spec.low is not None and isinstance(spec.default, float):
+                assert desc.floating_point_range[0].from_value == spec.low
+            elif spec.low is not None and isinstance(spec.default, int):
+                assert desc.integer_range[0].to_value == int(spec.high)
+        assert node.config.gumstix_uri == 'tcpip://127.0.0.1:9'
+        with pytest.raises(DriverStartError, match='use_sim_time is true'):
+            QballDriverNode(node_name='sim_time_driver', context=context, parameter_overrides=[
+                *overrides, Parameter('use_sim_time', value=True)])
+        with pytest.raises(DriverStartError, match='quote it'):
+            QballDriverNode(node_name='bool_axis_driver', context=context, parameter_overrides=[
+                *overrides, Parameter('up_axis', value=True)])
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.shutdown(context=context)
