@@ -21,8 +21,10 @@ import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
+from rclpy.serialization import serialize_message
 from uav_tactics_control.ros_common import (
     CONTROLLER_STATE_QOS, DIAGNOSTICS_QOS, ODOM_QOS, TACTIC_QOS, TARGET_PACKETS_QOS)
+from uav_tactics_decision.conversions import odom_sample
 from uav_tactics_decision.decision_node import PARAMETERS, TacticDecisionNode
 from uav_tactics_decision.fuzzy import N_RULES, RULE_LABELS
 from uav_tactics_decision.rulebase import RuleBase, save_rulebase
@@ -240,6 +242,24 @@ def test_yaml_keys_are_declared_parameters():
     assert keys <= set(PARAMETERS), sorted(keys - set(PARAMETERS))
     for key in keys:
         assert type(data['/**']['ros__parameters'][key]) is type(PARAMETERS[key][0]), key
+
+
+@pytest.mark.parametrize('frame', ['', 'w', 'world', 'worl', 'x' * 13])
+@pytest.mark.parametrize('child', ['', 'a', 'abc', 'uav1/base_link', 'target12/base_link'])
+def test_fast_odometry_reader_agrees_with_rclpy(frame, child):
+    msg = Odometry()
+    msg.header.frame_id, msg.child_frame_id = frame, child
+    msg.header.stamp = Time(sec=1234, nanosec=999_999_999)
+    p = msg.pose.pose.position
+    p.x, p.y, p.z = 1.5, -2.25, math.pi
+    msg.twist.twist.linear.x = 7.0
+    expected = (1234 * NS + 999_999_999, frame, (1.5, -2.25, math.pi))
+    data = serialize_message(msg)
+    assert odom_sample(data) == expected
+    assert odom_sample(msg) == expected
+    # Bytes neither the fast reader nor rclpy can read give None (the node rejects them).
+    assert odom_sample(data[:20]) is None
+    assert odom_sample(b'') is None
 
 
 def test_bad_configuration_refuses_to_start(graph, tmp_path, rulebase_file):

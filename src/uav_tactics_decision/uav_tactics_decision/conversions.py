@@ -6,10 +6,12 @@ answering tick t_k carry the stamps they were given, bit for bit.
 """
 
 import math
+import struct
 
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Point, Vector3
 from nav_msgs.msg import Odometry
+from rclpy.serialization import deserialize_message
 from uav_tactics_decision.packets import Packet
 from uav_tactics_msgs.msg import TacticDecision, TargetPacket
 
@@ -17,6 +19,8 @@ __all__ = [
     'NAN3',
     'ns_to_time',
     'odom_position',
+    'OdomSample',
+    'odom_sample',
     'packet_from_msg',
     'packet_to_msg',
     'point_tuple',
@@ -71,6 +75,63 @@ def to_vector3(xyz: tuple[float, float, float]) -> Vector3:
 def odom_position(msg: Odometry) -> tuple[float, float, float]:
     """Return the position of a nav_msgs/Odometry [m, header.frame_id]."""
     return point_tuple(msg.pose.pose.position)
+
+
+OdomSample = tuple[int, str, tuple[float, float, float]]
+"""(stamp [ns], header.frame_id, position (x, y, z) [m]) of one nav_msgs/Odometry."""
+
+
+def _parse_odom_cdr(data: bytes) -> OdomSample | None:
+    """
+    Read stamp, frame and position from the CDR bytes of a nav_msgs/Odometry.
+
+    XCDR1 and XCDR2 plain encodings in either byte order; None for anything else or malformed
+    bytes. Reading three doubles is ~50x cheaper than rclpy's full deserialisation (~0.3 ms, the
+    covariance arrays), which matters at 50 Hz times the lockstep speed-up.
+    """
+    if len(data) < 16 or data[0] != 0:
+        return None
+    kind = data[1]
+    if kind in (0, 1):
+        align = 8
+    elif kind in (6, 7):
+        align = 4
+    else:
+        return None
+    e = '<' if kind & 1 else '>'
+    sec, nanosec, length = struct.unpack_from(e + 'iII', data, 4)
+    end = 16 + length
+    if length < 1 or end + 4 > len(data):
+        return None
+    frame = data[16:end - 1].decode('utf-8', 'replace')
+    rel = (end - 4 + 3) // 4 * 4  # child_frame_id: a uint32 length, 4-aligned
+    (child_length,) = struct.unpack_from(e + 'I', data, rel + 4)
+    rel = rel + 4 + child_length
+    rel = (rel + align - 1) // align * align  # pose.pose.position: doubles
+    off = rel + 4
+    if child_length < 1 or off + 24 > len(data):
+        return None
+    x, y, z = struct.unpack_from(e + '3d', data, off)
+    return (sec * _NS + nanosec, frame, (x, y, z))
+
+
+def odom_sample(data: bytes | Odometry) -> OdomSample | None:
+    """
+    Return (stamp [ns], frame_id, position) of an Odometry, given as CDR bytes or a message.
+
+    Bytes that the fast reader does not understand are deserialised fully by rclpy; None when
+    that fails too (malformed bytes).
+    """
+    if isinstance(data, (bytes, bytearray, memoryview)):
+        raw = bytes(data)
+        fast = _parse_odom_cdr(raw)
+        if fast is not None:
+            return fast
+        try:
+            data = deserialize_message(raw, Odometry)
+        except (RuntimeError, ValueError, TypeError):
+            return None
+    return (time_to_ns(data.header.stamp), str(data.header.frame_id), odom_position(data))
 
 
 def packet_from_msg(msg: TargetPacket) -> Packet:

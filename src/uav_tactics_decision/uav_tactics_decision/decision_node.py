@@ -49,7 +49,7 @@ from uav_tactics_control.ros_common import (
     TARGET_PACKETS_QOS)
 from uav_tactics_control.scenario import load_scenario, Scenario, ScenarioError, TargetSpec
 from uav_tactics_decision.conversions import (
-    odom_position, packet_from_msg, packet_to_msg, point_tuple, s_to_ns,
+    odom_sample, packet_from_msg, packet_to_msg, point_tuple, s_to_ns,
     tactic_decision_msg, time_to_ns, vector_tuple)
 from uav_tactics_decision.fuzzy import FuzzyController
 from uav_tactics_decision.logic import (
@@ -310,7 +310,10 @@ class TacticDecisionNode(Node):
         self._counters = DiagnosticCounters(self, hardware_id=f'uav{cfg.uav_id}')
         self._tactic_pub = self.create_publisher(TacticDecision, 'tactic', TACTIC_QOS)
         self._packet_pub = self.create_publisher(TargetPacket, PACKETS_TOPIC, TARGET_PACKETS_QOS)
-        self._odom_sub = self.create_subscription(Odometry, 'odom', self._on_odom, ODOM_QOS)
+        # Odometry arrives as CDR bytes: the node reads stamp, frame and position only (rclpy's
+        # full deserialisation of an Odometry costs ~0.3 ms; conversions.odom_sample).
+        self._odom_sub = self.create_subscription(Odometry, 'odom', self._on_odom, ODOM_QOS,
+                                                  raw=True)
         self._state_sub = self.create_subscription(
             ControllerState, 'controller_state', self._on_controller_state, CONTROLLER_STATE_QOS)
         self._own_tactic_sub = self.create_subscription(
@@ -322,7 +325,8 @@ class TacticDecisionNode(Node):
         self._target_subs = [
             self.create_subscription(
                 Odometry, f'/target{t.target_id}/odom',
-                lambda msg, tid=t.target_id: self._on_target_odom(tid, msg), ODOM_QOS)
+                lambda data, tid=t.target_id: self._on_target_odom(tid, data), ODOM_QOS,
+                raw=True)
             for t in cfg.targets]
         self._peer_subs = [
             self.create_subscription(
@@ -394,15 +398,18 @@ class TacticDecisionNode(Node):
 
     # ---- subscriptions (validate, cache, trigger) -------------------------------------------
 
-    def _on_odom(self, msg: Odometry) -> None:
-        pos = odom_position(msg)
-        if msg.header.frame_id != 'world':
+    def _on_odom(self, data: bytes) -> None:
+        sample = odom_sample(data)
+        if sample is None:
+            self._reject('odom', 'malformed')
+            return
+        stamp_ns, frame, pos = sample
+        if frame != 'world':
             self._reject('odom', 'wrong_frame')
             return
         if not all(math.isfinite(v) for v in pos):
             self._reject('odom', 'non_finite')
             return
-        stamp_ns = time_to_ns(msg.header.stamp)
         self._counters.accept('odom')
         new = self._own_stamp_ns is None or stamp_ns != self._own_stamp_ns
         self._own_stamp_ns = stamp_ns
@@ -416,16 +423,19 @@ class TacticDecisionNode(Node):
                 and self._pending_tick_ns != self._answered_tick_ns:
             self._tick_gc.trigger()
 
-    def _on_target_odom(self, target_id: int, msg: Odometry) -> None:
+    def _on_target_odom(self, target_id: int, data: bytes) -> None:
         key = f'target{target_id}/odom'
-        pos = odom_position(msg)
-        if msg.header.frame_id != 'world':
+        sample = odom_sample(data)
+        if sample is None:
+            self._reject(key, 'malformed')
+            return
+        stamp_ns, frame, pos = sample
+        if frame != 'world':
             self._reject(key, 'wrong_frame')
             return
         if not all(math.isfinite(v) for v in pos):
             self._reject(key, 'non_finite')
             return
-        stamp_ns = time_to_ns(msg.header.stamp)
         old = self._targets.get(target_id)
         if old is not None and old.stamp_ns == stamp_ns:
             return  # a re-publication of the same tick
