@@ -136,6 +136,7 @@ class FakeMotive:
         self._version = Version.parse(args.natnet_version)
         self._period_s = 1.0 / args.rate_hz
         self._streaming = not args.stopped
+        self._toggles = 0
         self._quit = False
         self._clients: dict[tuple[str, int], float] = {}
         self._bodies: dict[int, Body] = {}
@@ -187,7 +188,8 @@ class FakeMotive:
         return self._command.getsockname()[1], self._pose.getsockname()[1]
 
     def toggle_streaming(self, *_: object) -> None:
-        self._streaming = not self._streaming
+        """Toggle streaming (SIGUSR1 handler: only counts; the loop applies and reports it)."""
+        self._toggles += 1
 
     def request_quit(self, *_: object) -> None:
         self._quit = True
@@ -314,8 +316,10 @@ class FakeMotive:
         reply = 'OK ' + text
         if words == ['stop']:
             self._streaming = False
+            emit('streaming', on=False, cause='control')
         elif words == ['start']:
             self._streaming = True
+            emit('streaming', on=True, cause='control')
         elif len(words) == 2 and words[0] in ('untrack', 'track') and words[1].lstrip(
                 '-').isdigit():
             if words[0] == 'untrack':
@@ -336,6 +340,10 @@ class FakeMotive:
         next_frame = time.monotonic()
         try:
             while not self._quit:
+                while self._toggles > 0:
+                    self._toggles -= 1
+                    self._streaming = not self._streaming
+                    emit('streaming', on=self._streaming, cause='SIGUSR1')
                 timeout = max(0.0, next_frame - time.monotonic())
                 for key, _ in selector.select(timeout=min(timeout, 0.1)):
                     for _ in range(256):

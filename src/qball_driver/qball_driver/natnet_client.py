@@ -220,6 +220,7 @@ class NatNetClient:
         self._last_frame_number: int | None = None
         self._streaming = False
         self._need_modeldef = True
+        self._info_stale = False  # after a stall: re-ask SERVERINFO (the server may have changed)
         self._last_connect = -math.inf
         self._last_keepalive = -math.inf
         self._last_modeldef_request = -math.inf
@@ -411,16 +412,19 @@ class NatNetClient:
         config = self._config
         with self._lock:
             have_info = self._server_info is not None
+            info_stale = self._info_stale
             last_frame = self._last_frame_mono
             was_streaming = self._streaming
         stalled = last_frame is None or now - last_frame > config.stream_timeout_s
         if was_streaming and stalled:
             with self._lock:
                 self._streaming = False
+                self._info_stale = True
                 self._counts['stream_timeouts'] += 1
                 self._last_error = f'no frame for {config.stream_timeout_s} s'
             self._call(self._on_stream_state, False)
-        if (not have_info or stalled) and now - self._last_connect >= config.connect_retry_s:
+        if (not have_info or stalled or info_stale) and \
+                now - self._last_connect >= config.connect_retry_s:
             self._last_connect = now
             self._send(encode_connect(config.client_name, Version(4, 1)), 'connects_sent')
         with self._lock:
@@ -472,6 +476,7 @@ class NatNetClient:
         elif packet.message_id == NAT_SERVERINFO:
             with self._lock:
                 self._server_info = message
+                self._info_stale = False
                 self._version = message.natnet_version
                 self._counts['server_infos_received'] += 1
                 self._need_modeldef = True

@@ -200,11 +200,16 @@ def test_fake_motive_untracked_flag_and_sigusr1_toggle() -> None:
             body = client.latest(2).body
             assert not body.tracking_valid and body.params == 0
             assert client.latest(1).body.tracking_valid
+            timeouts = client.stats().stream_timeouts
             os.kill(motive.pid, signal.SIGUSR1)
-            assert wait_for(lambda: not client.is_streaming())
-            os.kill(motive.pid, signal.SIGUSR1)
-            assert wait_for(lambda: client.is_streaming())
-            assert client.stats().stream_timeouts == 1
+            assert motive.wait_event(lambda e: e.get('on') is False, 5.0) is not None
+            assert wait_for(lambda: not client.is_streaming()
+                            and client.stats().stream_timeouts > timeouts)
+            recoveries = client.stats().stream_recoveries
+            os.kill(motive.pid, signal.SIGUSR1)  # after the first was applied: no coalescing
+            assert motive.wait_event(lambda e: e.get('on') is True, 5.0) is not None
+            assert wait_for(lambda: client.is_streaming()
+                            and client.stats().stream_recoveries > recoveries)
         finally:
             client.stop()
 

@@ -99,23 +99,32 @@ def test_loopback_with_fake_motive_connect_stream_stop_restart(natnet_version: s
         control(motive.ready['pose_port'], 'track 11')
         assert wait_for(lambda: client.latest(11).body.tracking_valid)
         # The server stops streaming: detected within the timeout, then it resumes.
+        # (Counts are compared with their values before each step: a loaded CI machine may
+        # add a spurious stall of its own.)
+        before = client.stats()
         control(motive.ready['pose_port'], 'stop')
-        assert wait_for(lambda: not client.is_streaming() and client.stats().stream_timeouts == 1)
+        assert wait_for(lambda: not client.is_streaming()
+                        and client.stats().stream_timeouts > before.stream_timeouts)
         assert not client.stats().streaming
         control(motive.ready['pose_port'], 'start')
-        assert wait_for(lambda: client.is_streaming() and client.stats().stream_recoveries == 1)
+        assert wait_for(lambda: client.is_streaming()
+                        and client.stats().stream_recoveries > before.stream_recoveries)
         # The server process dies and a new one starts on the same port: no client restart.
-        infos = client.stats().server_infos_received
+        before = client.stats()
         motive.kill()
-        assert wait_for(lambda: not client.is_streaming())
+        assert wait_for(lambda: not client.is_streaming()
+                        and client.stats().stream_timeouts > before.stream_timeouts)
         motive = EmulatorProcess('fake_motive', args).start()
         assert wait_for(lambda: client.is_streaming()
-                        and client.stats().server_infos_received > infos, 10.0)
-        assert wait_for(lambda: client.stats().model_defs_received >= 2)
+                        and client.stats().server_infos_received > before.server_infos_received
+                        and client.stats().stream_recoveries > before.stream_recoveries,
+                        10.0), (before, client.stats())
+        assert wait_for(lambda: client.stats().model_defs_received
+                        > before.model_defs_received)
         stats = client.stats()
-        assert stats.stream_timeouts == 2 and stats.stream_recoveries == 2
+        assert stats.stream_timeouts >= 2 and stats.stream_recoveries >= 2
         assert stats.parse_errors == 0 and stats.callback_errors == 0
-        assert states[:3] == [True, False, True]
+        assert states[:3] == [True, False, True] and states[-1] is True
     finally:
         client.stop()
         motive.stop()
