@@ -308,6 +308,9 @@ class GumstixLink:
         self._peer: tuple[str, int] | None = None
         self._local: tuple[str, int] | None = None
         self._connected = False
+        self._connected_at = 0.0
+        self._flap_backoff_s = config.backoff_initial_s
+        self._reconnect_delay_s = 0.0
         self._bound = threading.Event()
         self._counts = dict.fromkeys((
             'sent', 'dropped_overwritten', 'dropped_disconnected', 'send_errors', 'connects',
@@ -444,6 +447,7 @@ class GumstixLink:
         with self._lock:
             if sock is not None:
                 self._counts['connects'] += 1
+                self._connected_at = self._clock()
             self._sock = sock if sock is not None else self._sock
             self._peer = peer
             self._connected = peer is not None
@@ -459,6 +463,14 @@ class GumstixLink:
             self._pending = None
             if was:
                 self._counts['disconnects'] += 1
+                # A connection that died within 1 s (a flapping peer) delays the next attempt
+                # with the same exponential backoff as a failed connect.
+                if self._clock() - self._connected_at < 1.0:
+                    self._reconnect_delay_s = self._flap_backoff_s
+                    self._flap_backoff_s = min(2.0 * self._flap_backoff_s,
+                                               self._config.backoff_max_s)
+                else:
+                    self._flap_backoff_s = self._config.backoff_initial_s
             self._last_error = reason
         if sock is not None and sock is not self._listener:
             try:
@@ -479,6 +491,10 @@ class GumstixLink:
         backoff = self._config.backoff_initial_s
         try:
             while not self._stopping.is_set():
+                if self._reconnect_delay_s > 0.0:
+                    delay, self._reconnect_delay_s = self._reconnect_delay_s, 0.0
+                    self._stopping.wait(delay)
+                    continue
                 try:
                     if not self._ensure_endpoint():
                         self._count('connect_failures')

@@ -282,3 +282,38 @@ def test_udp_server_link_learns_peer_then_follows_a_restarted_peer() -> None:
         assert stats.bytes_received >= 16
     finally:
         link.stop()
+
+
+def test_flapping_server_is_retried_with_backoff_not_in_a_tight_loop() -> None:
+    listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    listener.bind(('127.0.0.1', 0))
+    listener.listen(8)
+    listener.settimeout(0.05)
+    port = listener.getsockname()[1]
+    stop = threading.Event()
+    accepted = []
+
+    def accept_and_close() -> None:
+        while not stop.is_set():
+            try:
+                conn, _ = listener.accept()
+            except socket.timeout:
+                continue
+            accepted.append(conn)
+            conn.close()
+
+    worker = threading.Thread(target=accept_and_close, daemon=True)
+    worker.start()
+    link = GumstixLink(GumstixLinkConfig(f'tcpip://127.0.0.1:{port}', backoff_initial_s=0.1,
+                                         backoff_max_s=0.4))
+    try:
+        link.start()
+        assert wait_for(lambda: link.stats().disconnects >= 3)
+        # Delays 0.1, 0.2, 0.4, 0.4, ...: within ~1.5 s at most a handful of connections.
+        time.sleep(1.5)
+        assert link.stats().connects <= 8
+    finally:
+        link.stop(send_stop=False)
+        stop.set()
+        worker.join(2.0)
+        listener.close()
