@@ -338,6 +338,7 @@ BAD_PACKETS = {
     'threat_out_of_range': {'threat': 1.5},
     'importance_out_of_range': {'importance': -0.5},
     'unknown_sender': {'sender_id': 9},
+    'unknown_relay': {'relay_id': 8},
     'unknown_target': {'target_id': 4},
     'bad_hops': {'hops': 7},
     'stamp_in_future': {'header__stamp': _stamp(30.0)},

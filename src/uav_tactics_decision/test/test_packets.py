@@ -11,6 +11,7 @@ from uav_tactics_decision.packets import (
     TargetEstimates, VelocityEstimator)
 
 NAN = math.nan
+NS = 1_000_000_000
 ORIGIN = (0.0, 0.0, 1.0)
 
 
@@ -214,8 +215,27 @@ def test_target_selection_prefers_latched_then_nearest():
     est.update(_packet(target_id=2, position_m=(3.0, 0.0, 0.0)))
     assert est.select(ORIGIN, 10.0).target_id == 2
     assert est.select(ORIGIN, 10.0, prefer_id=1).target_id == 1
-    assert est.select(ORIGIN, 10.0, max_stamp_s=9.0) is None
+    assert est.select(ORIGIN, 10.0, prefer_id=3).target_id == 2
+    assert est.select(ORIGIN, 10.0, prefer_id=3, only_preferred=True) is None
+    assert est.select(ORIGIN, 10.0, max_stamp_ns=9 * NS) is None
     assert TargetEstimates(1.0).select(ORIGIN, 0.0) is None
+
+
+def test_lockstep_bounds_use_older_estimates_of_others_but_own_sensing_of_the_tick():
+    est = TargetEstimates(target_timeout_s=5.0, own_id=2)
+    est.update(_packet(stamp_s=9.5, position_m=(1.0, 0.0, 0.0)))           # from UAV1
+    est.update(_packet(stamp_s=10.0, position_m=(2.0, 0.0, 0.0)))          # from UAV1, tick
+    tick = 10 * NS
+    assert est.select(ORIGIN, 10.0, others_before_ns=tick).position_m == (1.0, 0.0, 0.0)
+    assert est.select(ORIGIN, 10.0).position_m == (2.0, 0.0, 0.0)
+    est.update(_packet(stamp_s=10.0, sender_id=2, relay_id=2, position_m=(3.0, 0.0, 0.0)))
+    assert est.select(ORIGIN, 10.0, others_before_ns=tick).position_m == (3.0, 0.0, 0.0)
+    # The usable estimate times out on its own stamp.
+    only_new = TargetEstimates(target_timeout_s=0.4, own_id=2)
+    only_new.update(_packet(stamp_s=9.5))
+    only_new.update(_packet(stamp_s=10.0))
+    assert only_new.known(10.0, others_before_ns=tick) == []
+    assert len(only_new.known(10.0)) == 1
 
 
 def test_velocity_estimator():

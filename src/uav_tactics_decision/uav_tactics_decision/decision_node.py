@@ -280,7 +280,7 @@ class TacticDecisionNode(Node):
             target_timeout_s=cfg.target_timeout_s,
             future_tolerance_s=cfg.stamp_future_tolerance_s))
         self._sender = PacketSender(cfg.uav_id, self._boot_id, cfg.packet_period_s)
-        self._estimates = TargetEstimates(cfg.target_timeout_s)
+        self._estimates = TargetEstimates(cfg.target_timeout_s, own_id=cfg.uav_id)
         self._faults: ReceiveFaultInjector[Packet] = ReceiveFaultInjector(cfg.fault)
         self._velocity = {t.target_id: VelocityEstimator(window_s=cfg.velocity_window_s,
                                                          min_span_s=min(0.1,
@@ -626,13 +626,13 @@ class TacticDecisionNode(Node):
         if core is None:
             return False
         now_s = tick_ns * 1e-9
-        if core.tactic == ENCIRCLEMENT and self._latched_target_id:
-            est = self._estimates.get(self._latched_target_id)
-            if est is not None and (now_s - est.stamp_s > self._cfg.target_timeout_s
-                                    or est.stamp_s > now_s):
-                est = None
-        else:
-            est = self._estimates.select(own, now_s, self._latched_target_id, max_stamp_s=now_s)
+        # Lockstep determinism (GRAPH.md): other UAVs' packets count only when sensed before
+        # t_k, this UAV's own sensing also at t_k. An encircler decides on its latched target
+        # only.
+        est = self._estimates.select(
+            own, now_s, self._latched_target_id,
+            only_preferred=core.tactic == ENCIRCLEMENT and self._latched_target_id != 0,
+            max_stamp_ns=tick_ns, others_before_ns=tick_ns if self._lockstep else None)
         spec = self._cfg.target(est.target_id) if est is not None else None
         capacity = spec.max_encirclers if spec is not None else 0
         if core.tactic == FORMATION and est is not None \

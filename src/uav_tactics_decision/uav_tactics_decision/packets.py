@@ -394,54 +394,83 @@ class TargetEstimate(NamedTuple):
 
 class TargetEstimates:
     """
-    The newest accepted estimate of every target, dropped after ``target_timeout_s``.
+    The recent accepted estimates of every target, dropped after ``target_timeout_s``.
 
-    An estimate replaces the stored one of its target only when it is at least as new (stamp).
+    Per target the newest ``history`` estimates are kept (an older one than the newest is
+    ignored), so that a lockstep tick t_k can use the newest estimate that other UAVs sent
+    *before* t_k while this UAV's own sensing of t_k is already in (``own_id``; GRAPH.md
+    determinism). Bounds are integer nanoseconds, like the stamps.
     """
 
-    def __init__(self, target_timeout_s: float) -> None:
+    def __init__(self, target_timeout_s: float, own_id: int = 0, history: int = 4) -> None:
         if not (math.isfinite(target_timeout_s) and target_timeout_s > 0.0):
             raise ValueError(f'target_timeout_s must be finite and > 0; got {target_timeout_s!r}')
+        if history < 1:
+            raise ValueError(f'history must be >= 1; got {history!r}')
         self._timeout_s = float(target_timeout_s)
-        self._by_id: dict[int, TargetEstimate] = {}
+        self._own_id = int(own_id)
+        self._history = int(history)
+        self._by_id: dict[int, deque[TargetEstimate]] = {}
 
     def seed(self, estimate: TargetEstimate) -> None:
         """Store an estimate directly (a restarted node's previous estimate)."""
-        self._by_id[estimate.target_id] = estimate
+        self._by_id[estimate.target_id] = deque([estimate], maxlen=self._history)
 
     def update(self, packet: Packet) -> bool:
-        """Store the estimate of an accepted packet; return whether it replaced the stored one."""
-        old = self._by_id.get(packet.target_id)
-        if old is not None and packet.stamp_s < old.stamp_s:
+        """Store the estimate of an accepted packet; return False when it is older than stored."""
+        history = self._by_id.setdefault(packet.target_id, deque(maxlen=self._history))
+        if history and packet.stamp_ns < history[-1].stamp_ns:
             return False
-        self._by_id[packet.target_id] = TargetEstimate(
+        history.append(TargetEstimate(
             packet.target_id, packet.stamp_s, packet.position_m, packet.velocity_mps,
-            packet.threat, packet.importance, packet.sender_id, packet.stamp_ns)
+            packet.threat, packet.importance, packet.sender_id, packet.stamp_ns))
         return True
 
-    def known(self, now_s: float, max_stamp_s: float = math.inf) -> list[TargetEstimate]:
-        """Return the estimates not timed out at ``now_s`` and stamped <= ``max_stamp_s``."""
-        for tid in [t for t, e in self._by_id.items() if now_s - e.stamp_s > self._timeout_s]:
-            del self._by_id[tid]
-        return [e for e in self._by_id.values() if e.stamp_s <= max_stamp_s]
+    def known(self, now_s: float, max_stamp_ns: int | None = None,
+              others_before_ns: int | None = None) -> list[TargetEstimate]:
+        """
+        Return the newest usable estimate of each target that has not timed out at ``now_s``.
+
+        Usable: stamped <= ``max_stamp_ns`` and, unless this UAV sensed it itself, stamped
+        < ``others_before_ns`` (None: no bound).
+        """
+        out = []
+        for tid in list(self._by_id):
+            history = self._by_id[tid]
+            if now_s - history[-1].stamp_s > self._timeout_s:
+                del self._by_id[tid]
+                continue
+            for e in reversed(history):
+                if max_stamp_ns is not None and e.stamp_ns > max_stamp_ns:
+                    continue
+                if (others_before_ns is not None and e.sender_id != self._own_id
+                        and e.stamp_ns >= others_before_ns):
+                    continue
+                if now_s - e.stamp_s <= self._timeout_s:
+                    out.append(e)
+                break
+        return out
 
     def get(self, target_id: int) -> TargetEstimate | None:
-        """Return the stored estimate of ``target_id`` (None when there is none)."""
-        return self._by_id.get(target_id)
+        """Return the newest stored estimate of ``target_id`` (None when there is none)."""
+        history = self._by_id.get(target_id)
+        return history[-1] if history else None
 
-    def select(self, position_m: tuple[float, ...], now_s: float, prefer_id: int = 0,
-               max_stamp_s: float = math.inf) -> TargetEstimate | None:
+    def select(self, position_m: tuple[float, ...], now_s: float, prefer_id: int = 0, *,
+               only_preferred: bool = False, max_stamp_ns: int | None = None,
+               others_before_ns: int | None = None) -> TargetEstimate | None:
         """
-        Return the estimate this UAV decides on.
+        Return the estimate this UAV decides on (bounds as :meth:`known`).
 
-        The preferred target (the latched one) when it is known, else the nearest known target
-        (horizontal distance; ties to the lower id); None when no target is known.
+        The preferred target (the latched one) when it is known, else (unless
+        ``only_preferred``) the nearest known target (horizontal distance; ties to the lower
+        id); None when there is none.
         """
-        known = self.known(now_s, max_stamp_s)
+        known = self.known(now_s, max_stamp_ns, others_before_ns)
         for e in known:
             if e.target_id == prefer_id:
                 return e
-        if not known:
+        if not known or only_preferred:
             return None
         return min(known, key=lambda e: (horizontal_distance_m(e.position_m, position_m),
                                          e.target_id))
