@@ -29,9 +29,10 @@ def graph_expectations(nodes: Iterable[NodeSpec], uav_ids: Iterable[int]) -> Exp
 
     Per started node: ``mpc_controller`` subscribes its odometry and publishes its setpoint,
     ``tactic_decision`` publishes its tactic, ``sim`` publishes every UAV's odometry and
-    ``qball_driver`` its own, ``recorder`` subscribes every odometry.
+    ``qball_driver`` its own, ``recorder`` subscribes every odometry. Processes that are not
+    ROS nodes (fake_motive, fake_gumstix) are not expected in the graph.
     """
-    nodes = list(nodes)
+    nodes = [n for n in nodes if n.ros]
     uav_ids = list(uav_ids)
     pubs: list[tuple[str, str]] = []
     subs: list[tuple[str, str]] = []

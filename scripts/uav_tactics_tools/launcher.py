@@ -38,6 +38,8 @@ __all__ = [
 
 DEFAULT_SPLIT_S = 10.0
 LAB_FILE_VERSION = 1
+# fake_motive's pose port (fake_gumstix -> fake_motive), 127.0.0.1 only.
+HIL_POSE_PORT = 11520
 
 
 class LaunchError(ValueError):
@@ -89,6 +91,7 @@ class NodeSpec:
     prefix: tuple[str, ...] = ()
     extra_args: tuple[str, ...] = ()
     group: str = ''
+    ros: bool = True
 
     @property
     def fqn(self) -> str:
@@ -119,6 +122,7 @@ class RunPlan:
     publish_mission_start: bool
     duration_s: float
     record_dir: Path | None
+    hil_events: tuple[tuple[float, bytes], ...] = ()
 
 
 def command_line(spec: NodeSpec, params_file: Path) -> list[str]:
@@ -128,6 +132,8 @@ def command_line(spec: NodeSpec, params_file: Path) -> list[str]:
     ``<exe> [args] --ros-args -r __ns:=<ns> -r __node:=<name> --params-file <config>...
     --params-file <run>/params.yaml`` (no ``__ns`` remap for a node in the root namespace).
     """
+    if not spec.ros:
+        return [*spec.prefix, str(spec.executable), *spec.extra_args]
     cmd = [*spec.prefix, str(spec.executable), *spec.extra_args, '--ros-args']
     if spec.namespace:
         cmd += ['-r', f'__ns:={spec.namespace}']
@@ -140,7 +146,7 @@ def command_line(spec: NodeSpec, params_file: Path) -> list[str]:
 
 def params_document(nodes: Iterable[NodeSpec]) -> dict[str, Any]:
     """Return the content of ``<run>/params.yaml``: ``{fqn: {ros__parameters: {...}}}``."""
-    return {n.fqn: {'ros__parameters': dict(n.params)} for n in nodes}
+    return {n.fqn: {'ros__parameters': dict(n.params)} for n in nodes if n.ros}
 
 
 def parse_only(text: str | None) -> tuple[str, ...]:
@@ -267,22 +273,21 @@ def _check_only(only: tuple[str, ...], allowed: set[str]) -> None:
 
 def load_lab_config(path: Path, uav_ids: Iterable[int]) -> dict[str, Any]:
     """
-    Read a lab file (``config/lab.yaml``, ``config/lab_hil.yaml``) into per-node parameters.
+    Read a lab file (``config/lab.yaml``, ``config/lab_hil.yaml``) into per-UAV driver values.
 
-    Accepted shape (every key of a UAV entry and of ``qball_driver`` becomes a qball_driver
-    parameter of that UAV; ``fake_motive`` and ``fake_gumstix`` hold those nodes' parameters)::
+    Shape (every key of ``qball_driver`` and of a UAV entry becomes a qball_driver parameter of
+    that UAV; ``target_rigid_body_ids`` goes to the driver of ``target_driver_uav``)::
 
         format_version: 1
-        qball_driver: {natnet_server_address: 127.0.0.1, ...}   # shared by every UAV
+        qball_driver: {natnet_server_address: 127.0.0.1, natnet_command_port: 11510, ...}
         uavs:
-          - {id: 1, rigid_body_id: 1, gumstix_uri: 'tcpip://127.0.0.1:18001',
-             gumstix_role: server}
-        fake_motive: {...}      # optional, --hil
-        fake_gumstix: {...}     # optional, --hil: shared parameters of every fake_gumstix
+          - {id: 1, rigid_body_id: 1, gumstix_uri: 'tcpip://127.0.0.1:18101',
+             gumstix_role: client}
+        target_rigid_body_ids: [4]
+        target_driver_uav: 1
 
-    Returns ``{'driver': {uav_id: params}, 'fake_motive': params, 'fake_gumstix': {uav_id:
-    params}}``; a missing UAV, an unknown top-level key or a bad value raises LaunchError naming
-    the file and the key.
+    Returns ``{'driver': {uav_id: params}, 'targets': [rigid body ids]}``; a missing UAV, an
+    unknown top-level key or a bad value raises LaunchError naming the file and the key.
     """
     try:
         data = yaml.safe_load(Path(path).read_text(encoding='utf-8'))
@@ -292,8 +297,8 @@ def load_lab_config(path: Path, uav_ids: Iterable[int]) -> dict[str, Any]:
         raise LaunchError(f'{path}: not valid YAML: {exc}') from None
     if not isinstance(data, dict):
         raise LaunchError(f'{path}: top level must be a mapping')
-    known = {'format_version', 'description', 'qball_driver', 'uavs', 'fake_motive',
-             'fake_gumstix', 'target_rigid_body_ids', 'target_driver_uav'}
+    known = {'format_version', 'description', 'qball_driver', 'uavs', 'target_rigid_body_ids',
+             'target_driver_uav'}
     for key in data:
         if key not in known:
             raise LaunchError(f'{path}: unknown key {key!r}')
@@ -304,8 +309,6 @@ def load_lab_config(path: Path, uav_ids: Iterable[int]) -> dict[str, Any]:
     if not isinstance(shared, dict):
         raise LaunchError(f"{path}: key 'qball_driver': must be a mapping")
     entries = data.get('uavs')
-    if isinstance(entries, dict):
-        entries = [dict(v, id=int(k)) for k, v in entries.items()]
     if not isinstance(entries, list):
         raise LaunchError(f"{path}: key 'uavs': must be a list of UAV entries")
     per_uav: dict[int, dict[str, Any]] = {}
@@ -322,19 +325,59 @@ def load_lab_config(path: Path, uav_ids: Iterable[int]) -> dict[str, Any]:
         if uid not in per_uav:
             raise LaunchError(f"{path}: key 'uavs': no entry for UAV {uid}")
         drivers[uid] = {**shared, **per_uav[uid]}
-    targets = data.get('target_rigid_body_ids')
-    if targets is not None:
-        owner = int(data.get('target_driver_uav', min(drivers)))
-        if owner in drivers:
-            drivers[owner]['target_rigid_body_ids'] = [int(t) for t in targets]
-    fake_gumstix_shared = data.get('fake_gumstix', {}) or {}
-    gumstix = {}
-    for uid, p in drivers.items():
-        role = p.get('gumstix_role', 'client')
-        gumstix[uid] = {**fake_gumstix_shared, 'uri': p['gumstix_uri'],
-                        'role': 'server' if role == 'client' else 'client'}
-    return {'driver': drivers, 'fake_motive': dict(data.get('fake_motive', {}) or {}),
-            'fake_gumstix': gumstix}
+    targets = data.get('target_rigid_body_ids') or []
+    if not isinstance(targets, list) or not all(isinstance(t, int) for t in targets):
+        raise LaunchError(f"{path}: key 'target_rigid_body_ids': must be a list of integers")
+    if targets:
+        owner = data.get('target_driver_uav', min(drivers))
+        if owner not in drivers:
+            raise LaunchError(f"{path}: key 'target_driver_uav': UAV {owner} is not started")
+        drivers[owner]['target_rigid_body_ids'] = [int(t) for t in targets]
+    return {'driver': drivers, 'targets': [int(t) for t in targets]}
+
+
+def _hil_commands(root: Path, scenario: Scenario, lab: dict[str, Any],
+                  selected: set[str]) -> tuple[list[NodeSpec], list[tuple[float, bytes]]]:
+    """Return the fake_motive and fake_gumstix processes of --hil, and fake_motive's events."""
+    drivers = lab['driver']
+    any_driver = next(iter(drivers.values()))
+    up_axis = str(any_driver.get('up_axis', 'y'))
+    frame = str(any_driver.get('gumstix_frame', 'world'))
+    command_port = int(any_driver.get('natnet_command_port', 1510))
+    events: list[tuple[float, bytes]] = []
+    args = ['--command-port', str(command_port), '--pose-port', str(HIL_POSE_PORT),
+            '--up-axis', up_axis, '--natnet-version', '3.0']
+    for uid in sorted(drivers):
+        args += ['--body', f'{int(drivers[uid]["rigid_body_id"])}:uav{uid}']
+    for k, rb in enumerate(lab['targets'], start=1):
+        if k > len(scenario.targets):
+            break
+        tgt = scenario.target(k)
+        args += ['--target', f'{rb}:{tgt.position_m[0]},{tgt.position_m[1]},0.0:'
+                             f'{tgt.velocity_mps[0]},{tgt.velocity_mps[1]},0.0']
+        if tgt.appear_s > 0.0:
+            args += ['--untracked', str(rb)]
+            events.append((tgt.appear_s, f'CTL track {rb}'.encode()))
+    out = []
+    if 'fake_motive' in selected:
+        out.append(NodeSpec(name='fake_motive', namespace='', package='qball_driver',
+                            executable=_exe(root, 'qball_driver', 'fake_motive'),
+                            extra_args=tuple(args), ros=False, group='fake_motive'))
+    for uid in sorted(drivers):
+        if f'uav{uid}' not in selected:
+            continue
+        p = drivers[uid]
+        role = 'server' if p.get('gumstix_role', 'client') == 'client' else 'client'
+        start = scenario.uav(uid).initial_m
+        out.append(NodeSpec(
+            name='fake_gumstix', namespace=f'/uav{uid}', package='qball_driver',
+            executable=_exe(root, 'qball_driver', 'fake_gumstix'),
+            extra_args=('--uri', str(p['gumstix_uri']), '--role', role, '--rigid-body-id',
+                        str(int(p['rigid_body_id'])), '--motive-pose-port', str(HIL_POSE_PORT),
+                        '--up-axis', up_axis, '--setpoint-frame', frame, '--initial',
+                        f'{start[0]},{start[1]},{scenario.altitude_m}'),
+            ros=False, group=f'uav{uid}'))
+    return out, events
 
 
 # ---- the plan ----------------------------------------------------------------------------------
@@ -410,16 +453,14 @@ def prepare_run(options: LaunchOptions, root: Path | None = None,
               ('lockstep', lockstep))
     nodes: list[NodeSpec] = []
     lab: dict[str, Any] = {}
+    hil_events: list[tuple[float, bytes]] = []
     if options.lab:
         lab_path = options.lab_config or root / 'config' / ('lab_hil.yaml' if options.hil
                                                             else 'lab.yaml')
         lab = load_lab_config(lab_path, uav_ids)
-        if options.hil and 'fake_motive' in selected:
-            nodes.append(NodeSpec(
-                name='fake_motive', namespace='', package='qball_driver',
-                executable=_exe(root, 'qball_driver', 'fake_motive'),
-                params=(('scenario_file', str(scenario_file)),
-                        *sorted(lab['fake_motive'].items())), group='fake_motive'))
+        if options.hil:
+            emulators, hil_events = _hil_commands(root, scenario, lab, selected)
+            nodes += emulators
     elif 'sim' in selected:
         sim_params = (*common, ('speed', float(options.speed or 1.0)),
                       ('expect_recorder', options.record_dir is not None
@@ -436,12 +477,6 @@ def prepare_run(options: LaunchOptions, root: Path | None = None,
         ns = f'/uav{i}'
         per = (('uav_id', int(i)), *common)
         if options.lab:
-            if options.hil:
-                nodes.append(NodeSpec(
-                    name='fake_gumstix', namespace=ns, package='qball_driver',
-                    executable=_exe(root, 'qball_driver', 'fake_gumstix'),
-                    params=(('uav_id', int(i)), *sorted(lab['fake_gumstix'][i].items())),
-                    group=f'uav{i}'))
             nodes.append(NodeSpec(
                 name='qball_driver', namespace=ns, package='qball_driver',
                 executable=_exe(root, 'qball_driver', 'qball_driver'),
@@ -484,7 +519,8 @@ def prepare_run(options: LaunchOptions, root: Path | None = None,
                    run_dir=run_dir, nodes=tuple(nodes), lockstep=lockstep,
                    use_sim_time=sim_time,
                    publish_mission_start=options.lab and 'mission' in selected,
-                   duration_s=scenario.duration_s, record_dir=record_dir)
+                   duration_s=scenario.duration_s, record_dir=record_dir,
+                   hil_events=tuple(hil_events))
 
 
 def _atomic_write(path: Path, text: str) -> None:

@@ -98,6 +98,14 @@ def _kill_faults(plan: RunPlan) -> list[dict[str, Any]]:
     return out
 
 
+def _send_hil(payload: bytes) -> None:
+    """Send a control datagram to fake_motive's pose port (127.0.0.1 only)."""
+    import socket
+    from uav_tactics_tools.launcher import HIL_POSE_PORT
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.sendto(payload, ('127.0.0.1', HIL_POSE_PORT))
+
+
 def main(argv: list[str] | None = None, lab: bool = False) -> int:
     """Run a launcher; return its exit status."""
     args = build_parser(lab).parse_args(argv)
@@ -147,6 +155,8 @@ def _run(plan: RunPlan, env: dict[str, str], args: argparse.Namespace) -> int:
     mission_t0: float | None = None
     sim_end = 0.0
     faults = _kill_faults(plan)
+    hil_events = [{'start_s': t, 'payload': payload, 'done': False}
+                  for t, payload in plan.hil_events]
     respawn = plan.scenario.respawn
     try:
         probe = GraphProbe(graph_expectations(plan.nodes, plan.scenario.uav_ids),
@@ -200,19 +210,24 @@ def _run(plan: RunPlan, env: dict[str, str], args: argparse.Namespace) -> int:
                     sup.say('waiting for: ' + '; '.join(missing[:6])
                             + (' ...' if len(missing) > 6 else ''))
                     last_missing, last_report = missing, now
-                continue
             mission_s = (probe.sim_time_s if plan.use_sim_time
                          else (probe.node.get_clock().now().nanoseconds * 1e-9 - mission_t0
                                if mission_t0 is not None else 0.0))
             sim_end = max(sim_end, mission_s)
+            started = probe.clock_seen if plan.use_sim_time else mission_t0 is not None
             for f in faults:
-                if not f['done'] and mission_s >= f['start_s']:
+                if started and not f['done'] and mission_s >= f['start_s']:
                     f['done'] = True
                     for key in f['keys']:
                         if key in sup.children:
                             sup.say(f'fault kill_node at t = {mission_s:.2f} s: SIGKILL {key}')
                             sup.kill(key)
-            if plan.use_sim_time:
+            for ev in hil_events:
+                if started and not ev['done'] and mission_s >= ev['start_s']:
+                    ev['done'] = True
+                    _send_hil(ev['payload'])
+                    sup.say(f'HIL at t = {mission_s:.2f} s: fake_motive {ev["payload"].decode()}')
+            if plan.use_sim_time and up_at is not None:
                 if probe.sim_time_s > last_clock[0]:
                     last_clock = (probe.sim_time_s, now)
                 elif now - last_clock[1] > args.stall_timeout:
@@ -221,7 +236,7 @@ def _run(plan: RunPlan, env: dict[str, str], args: argparse.Namespace) -> int:
                             f'{args.stall_timeout:g} s: stopping')
                     outcome = 'stalled'
                     break
-            if ('sim' not in sup.children or not plan.use_sim_time) \
+            if ('sim' not in sup.children or not plan.use_sim_time) and up_at is not None \
                     and mission_s >= plan.duration_s:
                 sup.say(f'mission time {mission_s:.2f} s reached the duration: end of the '
                         'mission')

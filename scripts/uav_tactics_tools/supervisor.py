@@ -105,6 +105,7 @@ class Supervisor:
         self._out = out or sys.stdout
         self._quiet = quiet
         self._lock = threading.Lock()
+        self._t0 = time.monotonic()
         self._state_file = state_file
         self.children: dict[str, Child] = {}
         log_dir.mkdir(parents=True, exist_ok=True)
@@ -114,7 +115,7 @@ class Supervisor:
     def say(self, text: str) -> None:
         """Write one line of the launcher itself."""
         with self._lock:
-            self._out.write(f'[launcher] {text}\n')
+            self._out.write(f'[launcher] {time.monotonic() - self._t0:7.2f} s: {text}\n')
             self._out.flush()
 
     def _pump(self, child: Child, stream: IO[bytes], log: IO[bytes]) -> None:

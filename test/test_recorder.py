@@ -1,0 +1,198 @@
+"""
+Tests of the recorder (scripts/record.py) and of the split bag writer.
+
+A real recorder process records what an in-process publisher sends; the bag must open with the
+rosbags reader, every message must deserialize, the counts must match metadata.yaml and what was
+sent, and a recorder killed with SIGKILL must leave a bag readable up to its last closed file.
+"""
+
+import math
+import os
+from pathlib import Path
+import signal
+import subprocess
+import sys
+
+import pytest
+from tools_support import ROOT, scenario, SCRIPTS, stop_group, tool_env, wait_for
+import yaml
+
+from uav_tactics_tools import bagio  # noqa: I100 (on sys.path through test/conftest.py)
+from uav_tactics_tools.topics import contract_topics
+
+N_MESSAGES = 120
+
+
+def start_recorder(tmp_path: Path, bag: Path, split_s: float) -> subprocess.Popen:
+    scen = tmp_path / 'scenario.yaml'
+    scen.write_text(scenario('rec', 100.0))
+    params = tmp_path / 'params.yaml'
+    params.write_text(yaml.safe_dump({'/recorder': {'ros__parameters': {
+        'scenario_file': str(scen), 'bag_dir': str(bag), 'split_s': split_s,
+        'run_params_file': str(params), 'git_commit': 'test-commit'}}}))
+    log = (tmp_path / 'recorder.log').open('w')
+    return subprocess.Popen([sys.executable, str(SCRIPTS / 'record.py'), '--ros-args', '-r',
+                             '__node:=recorder', '--params-file', str(params)],
+                            env=tool_env(ROOT, int(os.environ['ROS_DOMAIN_ID'])),
+                            stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+
+
+class Publisher:
+    """An in-process node with publishers on four CONTRACT topics (one of each QoS family)."""
+
+    def __init__(self) -> None:
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import PointStamped
+        from uav_tactics_control import ros_common
+        from uav_tactics_msgs.msg import TacticDecision, TargetPacket
+        self.rclpy = rclpy
+        self.context = Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node('rec_test_pub', context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.types = {'/uav1/setpoint': PointStamped, '/uav2/tactic': TacticDecision,
+                      '/target_packets': TargetPacket, '/diagnostics': DiagnosticArray}
+        qos = {'/uav1/setpoint': ros_common.SETPOINT_QOS, '/uav2/tactic': ros_common.TACTIC_QOS,
+               '/target_packets': ros_common.TARGET_PACKETS_QOS,
+               '/diagnostics': ros_common.DIAGNOSTICS_QOS}
+        self.pubs = {t: self.node.create_publisher(m, t, qos[t]) for t, m in self.types.items()}
+
+    def matched(self) -> bool:
+        self.executor.spin_once(timeout_sec=0.02)
+        return all(p.get_subscription_count() >= 1 for p in self.pubs.values())
+
+    def publish(self, k: int) -> None:
+        for topic, pub in self.pubs.items():
+            msg = self.types[topic]()
+            if topic == '/uav1/setpoint':
+                msg.point.x = float(k)
+            elif topic == '/uav2/tactic':
+                msg.uav_id = 2
+                msg.fuzzy_output = math.nan
+                msg.distance_m = float(k)
+            elif topic == '/target_packets':
+                msg.seq = k
+            pub.publish(msg)
+        self.executor.spin_once(timeout_sec=0.01)
+
+    def close(self) -> None:
+        self.node.destroy_node()
+        self.rclpy.try_shutdown(context=self.context)
+
+
+def read_back(bag: Path) -> tuple[dict[str, int], dict[str, int], dict[str, list]]:
+    """Return (counts in metadata, counts read, messages) of a bag, deserializing every one."""
+    from rosbags.highlevel import AnyReader
+    store = bagio.make_typestore()
+    read: dict[str, int] = {}
+    msgs: dict[str, list] = {}
+    with AnyReader([bag], default_typestore=store) as reader:
+        meta = {c.topic: c.msgcount for c in reader.connections}
+        for conn, _ts, raw in reader.messages():
+            msg = reader.deserialize(raw, conn.msgtype)
+            read[conn.topic] = read.get(conn.topic, 0) + 1
+            msgs.setdefault(conn.topic, []).append(msg)
+        assert reader.message_count == sum(meta.values())
+    return meta, read, msgs
+
+
+@pytest.mark.ros
+def test_recorder_writes_a_bag_that_reads_back_completely(tmp_path: Path) -> None:
+    bag = tmp_path / 'bag'
+    rec = start_recorder(tmp_path, bag, split_s=0.5)
+    pub = Publisher()
+    try:
+        wait_for(pub.matched, 30.0, 'the recorder to subscribe')
+        for k in range(N_MESSAGES):
+            pub.publish(k)
+        # every reliable message delivered and written: wait on the recorder's closed files
+        wait_for(lambda: len(yaml.safe_load((bag / 'metadata.yaml').read_text())[
+            'rosbag2_bagfile_information']['relative_file_paths']) >= 2, 30.0, 'two splits')
+        pub.executor.spin_once(timeout_sec=0.5)
+        os.killpg(rec.pid, signal.SIGINT)
+        assert rec.wait(timeout=20) == 0, (tmp_path / 'recorder.log').read_text()
+    finally:
+        pub.close()
+        stop_group(rec)
+    meta, read, msgs = read_back(bag)
+    assert meta == read | {t: 0 for t in meta if t not in read}
+    for topic in pub.types:
+        assert read[topic] == N_MESSAGES, (topic, read)
+    assert [m.point.x for m in msgs['/uav1/setpoint']] == [float(k) for k in range(N_MESSAGES)]
+    assert math.isnan(msgs['/uav2/tactic'][0].fuzzy_output)
+    names = {t.name for t in contract_topics((1, 2), (1,))}
+    assert set(meta) == names
+    custom = bagio.bag_custom_data(bag)
+    assert custom['git_commit'] == 'test-commit' and 'name: rec' in custom['scenario']
+    assert '/recorder' in custom['params']
+    info = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    assert info['storage_identifier'] == 'mcap' and len(info['relative_file_paths']) >= 2
+    assert not list(bag.glob('.part_*')), 'scratch folders left after a clean stop'
+
+
+@pytest.mark.ros
+def test_a_sigkilled_recorder_leaves_a_bag_readable_up_to_its_last_split(tmp_path: Path) -> None:
+    bag = tmp_path / 'bag'
+    rec = start_recorder(tmp_path, bag, split_s=0.3)
+    pub = Publisher()
+    try:
+        wait_for(pub.matched, 30.0, 'the recorder to subscribe')
+        k = 0
+
+        def two_closed() -> bool:
+            nonlocal k
+            pub.publish(k)
+            k += 1
+            info = yaml.safe_load((bag / 'metadata.yaml').read_text())
+            return len(info['rosbag2_bagfile_information']['relative_file_paths']) >= 2
+        wait_for(two_closed, 30.0, 'two closed bag files', period_s=0.01)
+        for _ in range(20):  # messages that only the open file holds
+            pub.publish(k)
+            k += 1
+        os.killpg(rec.pid, signal.SIGKILL)
+        rec.wait(timeout=10)
+    finally:
+        pub.close()
+        stop_group(rec)
+    meta, read, _ = read_back(bag)
+    total = sum(read.values())
+    assert total == sum(meta.values()) > 0
+    assert read['/uav1/setpoint'] < k  # the open file's messages are lost, the rest is readable
+
+
+def test_split_writer_lists_only_closed_files_and_rejects_unknown_types(tmp_path: Path) -> None:
+    store = bagio.make_typestore()
+    topics = [('/uav1/setpoint', 'geometry_msgs/msg/PointStamped', 'SETPOINT_QOS')]
+    with pytest.raises(ValueError, match='not in the typestore'):
+        bagio.SplitBagWriter(tmp_path / 'x', [('/a', 'nope_msgs/msg/X', 'ODOM_QOS')], store)
+    with pytest.raises(ValueError, match='unknown QoS profile'):
+        bagio.SplitBagWriter(tmp_path / 'y', [('/a', 'std_msgs/msg/Empty', 'FAST_QOS')], store)
+    w = bagio.SplitBagWriter(tmp_path / 'bag', topics, store, {'k': 'v'})
+    w.open()
+    msg = store.types['geometry_msgs/msg/PointStamped']
+    hdr = store.types['std_msgs/msg/Header']
+    t = store.types['builtin_interfaces/msg/Time']
+    pt = store.types['geometry_msgs/msg/Point']
+    for k in range(10):
+        raw = store.serialize_cdr(msg(header=hdr(stamp=t(sec=k, nanosec=0), frame_id='world'),
+                                      point=pt(x=float(k), y=0.0, z=1.0)), msg.__msgtype__)
+        w.write('/uav1/setpoint', k * 10**9, raw)
+        if k == 4:
+            w.split()
+    assert w.closed_files == ['bag_0.mcap'] and w.pending() == 5
+    meta, read, _ = read_back(tmp_path / 'bag')
+    assert read == {'/uav1/setpoint': 5} and meta['/uav1/setpoint'] == 5
+    w.close()
+    meta, read, msgs = read_back(tmp_path / 'bag')
+    assert read == {'/uav1/setpoint': 10}
+    assert [m.point.x for m in msgs['/uav1/setpoint']] == [float(k) for k in range(10)]
+    info = yaml.safe_load((tmp_path / 'bag' / 'metadata.yaml').read_text())
+    info = info['rosbag2_bagfile_information']
+    assert info['relative_file_paths'] == ['bag_0.mcap', 'bag_1.mcap']
+    assert info['duration']['nanoseconds'] == 9 * 10**9
+    assert [f['message_count'] for f in info['files']] == [5, 5]
+    assert info['custom_data'] == {'k': 'v'}
