@@ -21,7 +21,8 @@ Choices where SPEC leaves one (simplest sound ones):
 * rewards follow the wish U_t (Algorithm 1 line 10): a UAV that wishes gets (28) only while it
   executes ENCIRCLEMENT, else 0 (outside the switch gate, or it lost the capacity rule: SPEC §9); a
   UAV that does not wish gets (27) while in FORMATION, and 0 while latched in ENCIRCLEMENT (it is
-  not in the chain). A formation UAV without formation neighbours (27) gets 1 (nothing to keep).
+  not in the chain; the trainer records a latched UAV's transitions with a_l = 1, see
+  train_env). A formation UAV without formation neighbours (27) gets 1 (nothing to keep).
 """
 
 from dataclasses import dataclass
@@ -243,13 +244,22 @@ class FuzzyQLearner:
                     f'q_table must be finite with shape ({N_RULES}, 2); got {q.shape}')
             self.q = q
 
+    @staticmethod
+    def _linear(start: float, end: float, mission: int, n_missions: int) -> float:
+        if n_missions <= 1:
+            return start
+        frac = min(max(mission / (n_missions - 1), 0.0), 1.0)
+        return start + (end - start) * frac
+
     def exploration(self, mission: int, n_missions: int) -> float:
         """Return eps_exp of a mission (0-based), decayed linearly from start to end."""
         f = self.factors
-        if n_missions <= 1:
-            return f.eps_exp_start
-        frac = min(max(mission / (n_missions - 1), 0.0), 1.0)
-        return f.eps_exp_start + (f.eps_exp_end - f.eps_exp_start) * frac
+        return self._linear(f.eps_exp_start, f.eps_exp_end, mission, n_missions)
+
+    def learning_rate(self, mission: int, n_missions: int) -> float:
+        """Return alpha_q of a mission (0-based), decayed linearly to alpha_q_end."""
+        f = self.factors
+        return self._linear(f.alpha_q, f.alpha_q_end, mission, n_missions)  # type: ignore
 
     def select_actions(self, n: int, eps_exp: float) -> npt.NDArray[np.int8]:
         """
@@ -275,8 +285,8 @@ class FuzzyQLearner:
         return (self.q[:, 1] > self.q[:, 0]).astype(np.int64)
 
     def update(self, phi: npt.ArrayLike, actions: npt.ArrayLike, reward: npt.ArrayLike,
-               phi_next: npt.ArrayLike,
-               terminal: npt.ArrayLike | None = None) -> npt.NDArray[np.float64]:
+               phi_next: npt.ArrayLike, terminal: npt.ArrayLike | None = None,
+               alpha_q: float | None = None) -> npt.NDArray[np.float64]:
         """
         Apply (23)-(26) to a batch of transitions, one after the other.
 
@@ -293,6 +303,8 @@ class FuzzyQLearner:
             Firing strengths at x_{t+1}, shape (n, 45).
         terminal
             Shape (n,) bool: no bootstrap (Q*(x_{t+1}) = 0), e.g. the step that damaged the UAV.
+        alpha_q
+            Learning rate of this update (default: ``factors.alpha_q``).
 
         Returns
         -------
@@ -311,7 +323,7 @@ class FuzzyQLearner:
             raise ValueError(f'reward must have shape ({n},); got {r.shape}')
         term = (np.zeros(n, dtype=bool) if terminal is None
                 else np.broadcast_to(np.asarray(terminal, dtype=bool), (n,)))
-        alpha = self.factors.alpha_q
+        alpha = self.factors.alpha_q if alpha_q is None else alpha_q
         gamma = self.factors.gamma_q
         q = self.q
         rules = np.arange(N_RULES)

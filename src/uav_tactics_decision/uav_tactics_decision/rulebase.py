@@ -3,13 +3,18 @@ The versioned rule base file: learned consequents and Q-table (pure, no rclpy).
 
 Format (``format_version: 1``), one YAML mapping::
 
-    format_version: 1 rule_order: <text>            # informative: how rule l maps to the fuzzy
-    sets consequents: [45 x 0/1]       # what the controller uses: 0 = formation, 1 = encirclement
-    q_table: [45 x [q(l,0), q(l,1)]] learning_factors: {alpha_q, gamma_q, eps_exp_start,
-    eps_exp_end, decision_period_s} reward_mode: paper | importance_weighted seed: <int>
-    training_scenario: {...}      # free-form mapping of the trainer's settings training_summary:
-    {...}       # free-form mapping (e.g. mean returns of the first and last 100 missions)
-    git_commit: <text>            # 'unknown' when not in a git checkout created: <ISO 8601 UTC>
+    format_version: 1
+    rule_order: <text>          # informative: how rule l maps to the fuzzy sets
+    consequents: [45 x 0/1]     # what the controller uses: 0 = formation, 1 = encirclement
+    q_table: [45 x [q(l,0), q(l,1)]]
+    learning_factors: {alpha_q, alpha_q_end, gamma_q, eps_exp_start, eps_exp_end,
+                       decision_period_s}
+    reward_mode: paper | importance_weighted
+    seed: <int>
+    training_scenario: {...}    # free-form mapping of the trainer's settings
+    training_summary: {...}     # free-form (e.g. mean returns of the first and last 100 missions)
+    git_commit: <text>          # 'unknown' when not in a git checkout
+    created: <ISO 8601 UTC>
 
 The consequents are stored explicitly (the greedy policy of the Q-table, ties to formation) so that
 a file can be read and reviewed without recomputing them; the loader does not require them to agree
@@ -42,24 +47,29 @@ class LearningFactors:
     """
     Learning factors of fuzzy Q-learning (SPEC §6.5).
 
-    ``alpha_q``: learning rate of (26); ``gamma_q``: discount of (25) per decision period;
+    ``alpha_q``: learning rate of (26), decayed linearly over the missions to ``alpha_q_end``
+    (None: constant, the value of SPEC §6.5); ``gamma_q``: discount of (25) per decision period;
     ``eps_exp_start`` and ``eps_exp_end``: exploration probability, decayed linearly over the
     missions; ``decision_period_s``: the decision period delta [s].
     """
 
     alpha_q: float = 0.1
+    alpha_q_end: float | None = None
     gamma_q: float = 0.9
     eps_exp_start: float = 0.2
     eps_exp_end: float = 0.02
     decision_period_s: float = 0.5
 
     def __post_init__(self) -> None:
-        for name in ('alpha_q', 'gamma_q', 'eps_exp_start', 'eps_exp_end'):
+        if self.alpha_q_end is None:
+            object.__setattr__(self, 'alpha_q_end', self.alpha_q)
+        for name in ('alpha_q', 'alpha_q_end', 'gamma_q', 'eps_exp_start', 'eps_exp_end'):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and 0.0 <= value <= 1.0):
                 raise ValueError(f'{name} must be a number in [0, 1]; got {value!r}')
-        if self.alpha_q <= 0.0:
-            raise ValueError(f'alpha_q must be > 0; got {self.alpha_q!r}')
+        if self.alpha_q <= 0.0 or self.alpha_q_end <= 0.0:  # type: ignore[operator]
+            raise ValueError(f'alpha_q and alpha_q_end must be > 0; got {self.alpha_q!r}, '
+                             f'{self.alpha_q_end!r}')
         if self.gamma_q >= 1.0:
             raise ValueError(f'gamma_q must be < 1; got {self.gamma_q!r}')
         if not (isinstance(self.decision_period_s, (int, float))
@@ -68,7 +78,9 @@ class LearningFactors:
 
     def as_dict(self) -> dict[str, float]:
         """Return the factors as a plain mapping (the YAML form)."""
-        return {'alpha_q': float(self.alpha_q), 'gamma_q': float(self.gamma_q),
+        return {'alpha_q': float(self.alpha_q),
+                'alpha_q_end': float(self.alpha_q_end),  # type: ignore[arg-type]
+                'gamma_q': float(self.gamma_q),
                 'eps_exp_start': float(self.eps_exp_start), 'eps_exp_end': float(self.eps_exp_end),
                 'decision_period_s': float(self.decision_period_s)}
 
