@@ -43,7 +43,9 @@ from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.exceptions import ParameterException
+from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.serialization import deserialize_message, serialize_message
@@ -251,6 +253,9 @@ class SimNode(Node):
         self._wait_since_wall = time.monotonic_ns()
         self._last_graph_check = 0
         self._done = False
+        self._fast = False
+        self._start_wall = time.monotonic_ns()
+        self._start_cpu = time.process_time()
         self._last_topic_names: list[str] = []
         self._wall0 = 0
         self._k0 = 0
@@ -263,6 +268,8 @@ class SimNode(Node):
         self._tick_timer = self.create_timer(p('republish_period_s'), self._on_wall_timer,
                                              clock=steady)
         self._free_timer = None
+        # Free running catches up at most 0.25 s of wall time in one burst, then rebases.
+        self._max_burst = max(20, int(0.25 * self._config.inner_rate_hz * self._speed))
         if not self._lockstep:
             period = max(1.0 / (self._config.inner_rate_hz * self._speed), 0.0005)
             self._free_timer = self.create_timer(period, self._on_free_timer, clock=steady)
@@ -274,6 +281,71 @@ class SimNode(Node):
             f'{"" if self._lockstep else f" at {self._speed}x"}, {self._config.duration_s} s, '
             f'inner {self._config.inner_rate_hz} Hz, integration {self._config.sim_rate_hz} Hz, '
             f'{len(self._config.faults)} faults; waiting for: {", ".join(self._missing())}')
+
+    # ------------------------------------------------------------------ main loop
+    def run(self, executor: Executor, service_period_s: float = 0.05) -> None:
+        """
+        Run the node until the mission ends or the context shuts down.
+
+        While the mission runs, the answers (setpoints, tactics) are waited for on a wait set
+        of their own subscriptions and taken at once, and ``executor`` is spun without
+        waiting only every ``service_period_s`` of wall time (timers, parameter services):
+        the executor's wait-set rebuild per message would otherwise cost more than the
+        whole tick. Before the start the executor alone runs the node. Without the
+        low-level wait set (another rclpy), the executor runs everything, which is correct
+        but slower.
+
+        Parameters
+        ----------
+        executor : Executor
+            An executor this node has been added to.
+        service_period_s : float
+            Wall time between executor passes while the mission runs [s].
+
+        """
+        context = self.context
+        subs = self._setpoint_subs + (self._tactic_subs if self._expect_decision else [])
+        try:
+            wait_set = _rclpy.WaitSet(len(subs), 0, 0, 0, 0, 0, context.handle)
+        except (AttributeError, TypeError):  # pragma: no cover - another rclpy
+            wait_set = None
+        service_ns = int(service_period_s * _NS)
+        last_service = 0
+        self._fast = wait_set is not None
+        while context.ok() and not self._done:
+            if self._phase != 'running' or wait_set is None:
+                executor.spin_once(timeout_sec=0.01)
+                continue
+            now = time.monotonic_ns()
+            if self._lockstep:
+                deadline = self._last_pub_wall + self._republish_ns
+            else:
+                deadline = self._wall0 + int((self._world.k + 1 - self._k0) * _NS / (
+                    self._config.inner_rate_hz * self._speed))
+            wait_set.clear_entities()
+            for sub in subs:
+                wait_set.add_subscription(sub.handle)
+            wait_set.wait(max(0, min(deadline - now, service_ns)))
+            ready = wait_set.get_ready_entities('subscription')
+            if ready:
+                for sub in subs:
+                    if sub.handle.pointer in ready:
+                        with sub.handle:
+                            taken = sub.handle.take_message(sub.msg_type, sub.raw)
+                        if taken is not None:
+                            sub.callback(taken[0])
+                        if self._done:
+                            break
+            if self._done:
+                break
+            now = time.monotonic_ns()
+            if not self._lockstep:
+                self._on_free_timer()
+            elif now >= deadline:
+                self._on_wall_timer()
+            if now - last_service >= service_ns:
+                last_service = now
+                executor.spin_once(timeout_sec=0.0)
 
     # ------------------------------------------------------------------ parameters
     def _declare_parameters(self) -> None:
@@ -386,12 +458,17 @@ class SimNode(Node):
             # So that no node sees odometry of tick 0 before it could see the start.
             self._start_pub.wait_for_all_acked(Duration(seconds=self._ack_timeout_s))
         self._phase = 'running'
+        if self._fast:
+            # run() does the re-publication and the free-running ticks itself.
+            self._tick_timer.cancel()
         self.get_logger().info('sim: every expected node matched; mission started')
         now = time.monotonic_ns()
         self._wall0 = now
         self._rate_wall = now
+        self._start_wall = now
+        self._start_cpu = time.process_time()
         self._begin_tick()
-        if self._free_timer is not None:
+        if self._free_timer is not None and not self._fast:
             self._free_timer.reset()
 
     # ------------------------------------------------------------------ publishing
@@ -446,7 +523,12 @@ class SimNode(Node):
         if self._free_timer is not None:
             self._free_timer.cancel()
         self._publish_diagnostics()
-        self.get_logger().info(f'sim: mission ended at t = {self._world.time_s():.3f} s')
+        wall_s = (time.monotonic_ns() - self._start_wall) / _NS
+        cpu_s = time.process_time() - self._start_cpu
+        self.get_logger().info(
+            f'sim: mission ended at t = {self._world.time_s():.3f} s after {wall_s:.3f} s of wall '
+            f'time ({self._world.time_s() / max(wall_s, 1e-9):.2f}x real time), sim CPU '
+            f'{cpu_s:.3f} s ({1e3 * cpu_s / max(self._world.k, 1):.3f} ms per tick)')
 
     def _advance(self) -> None:
         """Integrate to the next tick, then publish it (or end the mission)."""
@@ -571,7 +653,7 @@ class SimNode(Node):
         while world.k < due and not self._done:
             self._advance()
             burst += 1
-            if burst >= 20 and world.k < due:
+            if burst >= self._max_burst and world.k < due:
                 # Too far behind: do not burst further; rebase the wall origin and go on.
                 self._counters.count('overrun_ticks', due - world.k)
                 self._k0 = world.k
@@ -609,14 +691,14 @@ def main(args: list[str] | None = None) -> int:
     try:
         try:
             node = SimNode()
-        except (ScenarioError, SimError, ValueError, FileNotFoundError) as exc:
+        except (ScenarioError, SimError, ValueError, FileNotFoundError,
+                ParameterException) as exc:
             print(f'sim: invalid configuration: {exc}', file=sys.stderr)
             status = 2
             return status
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        while rclpy.ok() and not node.done:
-            executor.spin_once(timeout_sec=0.1)
+        node.run(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
