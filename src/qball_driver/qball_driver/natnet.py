@@ -464,12 +464,10 @@ class _Reader:
 
     def cstr(self, what: str) -> str:
         data = self._data
-        end = self._end
         start = self.pos
-        i = start
-        while i < end and data[i] != 0:
-            i += 1
-        if i >= end:
+        i = bytes(data).find(0, start, self._end) if isinstance(data, memoryview) else \
+            data.find(0, start, self._end)
+        if i < 0:
             raise NatNetProtocolError(f'unterminated string in {what}', start)
         self.pos = i + 1
         return bytes(data[start:i]).decode('utf-8', errors='replace')

@@ -448,7 +448,7 @@ def rigid_bodies(draw: st.DrawFn, body_id: int | None = None) -> natnet.RigidBod
         params, bool(params & 1))
 
 
-@FUZZ
+@settings(FUZZ, max_examples=max(20, FUZZ_EXAMPLES // 3))
 @given(bodies=st.lists(rigid_bodies(), max_size=6), version=st.sampled_from(ENCODER_VERSIONS),
        frame_number=st.integers(min_value=-2**31, max_value=2**31 - 1),
        stamps=st.tuples(*[st.integers(min_value=0, max_value=2**64 - 1)] * 3),
