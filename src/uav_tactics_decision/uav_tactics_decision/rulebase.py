@@ -179,11 +179,45 @@ def _plain(value: Any) -> Any:
     return value
 
 
+def _dump(key: str, value: Any) -> str:
+    return yaml.safe_dump({key: value}, sort_keys=False, default_flow_style=False, width=99)
+
+
+def rulebase_text(rulebase: RuleBase) -> str:
+    """
+    Return the YAML text of a rule base.
+
+    The consequents and the Q-table are laid out by rule with the rule labels as comments, so
+    that a reviewer can read the policy; every other key is plain ``yaml.safe_dump``.
+    """
+    from uav_tactics_decision.fuzzy import RULE_LABELS
+    data = rulebase.as_dict()
+    lines = ['# uav_tactics rule base of the fuzzy tactic decision (written by train_fql)']
+    lines.append(_dump('format_version', data['format_version']).rstrip())
+    lines.append(_dump('rule_order', data['rule_order']).rstrip())
+    lines.append('# one line per (threat, importance); columns: distance SS MS MM ML LL')
+    lines.append('consequents: [')
+    cons = data['consequents']
+    for row in range(N_RULES // 5):
+        t, m, _ = RULE_LABELS[5 * row]
+        vals = ', '.join(str(a) for a in cons[5 * row:5 * row + 5])
+        sep = ',' if row < N_RULES // 5 - 1 else ' '
+        lines.append(f'  {vals}{sep}  # threat {t}, importance {m}')
+    lines.append(']')
+    lines.append('q_table:  # [q(l, formation), q(l, encirclement)]')
+    for rule, (q0, q1) in enumerate(data['q_table']):
+        t, m, d = RULE_LABELS[rule]
+        lines.append(f'  - [{q0!r}, {q1!r}]  # l={rule} threat {t} importance {m} distance {d}'
+                     f' -> {cons[rule]}')
+    for key in ('learning_factors', 'reward_mode', 'seed', 'training_scenario',
+                'training_summary', 'git_commit', 'created'):
+        lines.append(_dump(key, data[key]).rstrip())
+    return '\n'.join(lines) + '\n'
+
+
 def save_rulebase(rulebase: RuleBase, path: str | Path) -> None:
-    """Write a rule base file (YAML, with a one-line header comment)."""
-    text = yaml.safe_dump(rulebase.as_dict(), sort_keys=False, default_flow_style=None, width=110)
-    header = '# uav_tactics rule base of the fuzzy tactic decision (written by train_fql)\n'
-    Path(path).write_text(header + text, encoding='utf-8')
+    """Write a rule base file (YAML; see :func:`rulebase_text`)."""
+    Path(path).write_text(rulebase_text(rulebase), encoding='utf-8')
 
 
 _REQUIRED_KEYS = ('format_version', 'consequents', 'q_table', 'learning_factors', 'reward_mode',
