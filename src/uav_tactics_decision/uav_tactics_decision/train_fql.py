@@ -173,7 +173,8 @@ def main(args: list[str] | None = None) -> int:
         curve = Path(ns.curve)
         curve.parent.mkdir(parents=True, exist_ok=True)
         plot_curve(result, curve, f'FQL, {ns.missions} missions, {ns.uavs} UAVs, '
-                   f'{ns.reward_mode}, gamma_q {ns.gamma}, alpha_q {ns.alpha}, seed {ns.seed}')
+                   f'{ns.reward_mode}, gamma_q {ns.gamma}, alpha_q {ns.alpha} -> {ns.alpha_end}, '
+                   f'seed {ns.seed}')
     print(f"train_fql: {summary['missions']} missions in {summary['wall_s']:.1f} s "
           f"({summary['missions_per_s']:.2f} missions/s); mean return first 100 "
           f"{summary['mean_return_first_100']:.3f}, last 100 "
