@@ -409,6 +409,10 @@ class SimNode(Node):
         """Return the diagnostic counters."""
         return self._counters
 
+    def stop(self) -> None:
+        """Make :meth:`run` return at its next iteration (the mission does not end cleanly)."""
+        self._done = True
+
     # ------------------------------------------------------------------ matching
     def _missing(self) -> list[str]:
         """Return the expected nodes that are not matched yet (names for the log)."""
