@@ -263,3 +263,24 @@ def test_children_die_with_a_sigkilled_launcher(tmp_path: Path) -> None:
             if pid_alive(p):
                 os.killpg(p, signal.SIGKILL)
     assert not any(pid_alive(p) for p in pids)
+
+
+@pytest.mark.ros
+def test_monitor_once_shows_every_uav_of_a_running_graph(tmp_path: Path) -> None:
+    root = make_fake_root(tmp_path, {'mon': scenario('mon', duration=10000.0)})
+    env = tool_env(root, domain_id(0))
+    proc = subprocess.Popen([sys.executable, str(SCRIPTS / 'launch_sim.py'), '--scenario', 'mon',
+                             '--run-dir', str(tmp_path / 'run'), '--quiet'], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT,
+                            start_new_session=True)
+    try:
+        res = subprocess.run([sys.executable, str(SCRIPTS / 'monitor.py'), '--uavs', '1,2',
+                              '--once', '--duration', '60'], env=env | {'COLUMNS': '200'},
+                             capture_output=True, text=True, timeout=120)
+    finally:
+        stop_group(proc)
+    assert res.returncode == 0, res.stdout + res.stderr
+    rows = [ln for ln in res.stdout.splitlines() if 'uav1' in ln or 'uav2' in ln]
+    assert len(rows) == 2, res.stdout
+    assert all('FORMATION' in r and '123' in r for r in rows), res.stdout
+    assert 'sim time' in res.stdout

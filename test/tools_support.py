@@ -32,7 +32,7 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from uav_tactics_control import ros_common
 from uav_tactics_control.scenario import load_scenario
-from uav_tactics_msgs.msg import TacticDecision
+from uav_tactics_msgs.msg import ControllerState, TacticDecision
 
 ROLE = os.environ.get('STANDIN_ROLE_OVERRIDE') or sys.argv[1]
 SPEED = float(os.environ.get('STANDIN_SPEED', '10.0'))
@@ -58,6 +58,8 @@ class StandIn(Node):
             self.create_timer(0.02, self.tick, clock=steady)
         elif ROLE == 'mpc_controller':
             self.pub = self.create_publisher(PointStamped, 'setpoint', ros_common.SETPOINT_QOS)
+            self.state_pub = self.create_publisher(ControllerState, 'controller_state',
+                                                   ros_common.CONTROLLER_STATE_QOS)
             self.create_subscription(Odometry, 'odom', self.on_odom, ros_common.ODOM_QOS)
         elif ROLE == 'tactic_decision':
             self.pub = self.create_publisher(TacticDecision, 'tactic', ros_common.TACTIC_QOS)
@@ -104,6 +106,13 @@ class StandIn(Node):
             msg.point.x = odom.pose.pose.position.x + 0.1
             msg.point.y = odom.pose.pose.position.y
             msg.point.z = 1.0
+            state = ControllerState()
+            state.header = odom.header
+            state.uav_id = self.uav_id
+            state.mode = 1
+            state.solve_time_us = 123.0
+            state.radius_m = float('nan')
+            self.state_pub.publish(state)
         else:
             msg = TacticDecision()
             msg.header = odom.header
