@@ -23,10 +23,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument('--scenario', type=Path, default=None,
                    help="measure this scenario's criteria instead of the bag's own")
     p.add_argument('--no-figures', action='store_true', help='skip the figures')
+    p.add_argument('--exclude', type=float, nargs=2, default=None, metavar=('FROM_S', 'TO_S'),
+                   help='ignore the samples of this mission-time window in the criteria')
     args = p.parse_args(argv)
     out = args.out or args.bag.resolve().parent
     try:
-        doc = make_report(args.bag, out, args.scenario, figures=not args.no_figures)
+        doc = make_report(args.bag, out, args.scenario, figures=not args.no_figures,
+                          exclude=tuple(args.exclude) if args.exclude else None)
     except (OSError, ValueError, KeyError) as exc:
         print(f'report: error: {args.bag}: {exc}', file=sys.stderr)
         return 2

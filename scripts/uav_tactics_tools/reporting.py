@@ -38,7 +38,8 @@ def criteria_table(results: list[CriterionResult]) -> str:
 
 
 def make_report(bag_dir: Path, out_dir: Path, scenario_file: Path | None = None,
-                figures: bool = True) -> dict[str, Any]:
+                figures: bool = True,
+                exclude: tuple[float, float] | None = None) -> dict[str, Any]:
     """
     Measure the criteria of a bag and write criteria.json, report.md and figures/.
 
@@ -52,6 +53,9 @@ def make_report(bag_dir: Path, out_dir: Path, scenario_file: Path | None = None,
         Use this scenario's criteria instead of the one stored in the bag.
     figures
         Write the figures (and link them from report.md).
+    exclude
+        Mission-time window [s] whose samples the criteria ignore (a respawn test's window from
+        the kill to 30 s after the respawn); the figures show everything.
 
     Returns
     -------
@@ -64,13 +68,15 @@ def make_report(bag_dir: Path, out_dir: Path, scenario_file: Path | None = None,
     out_dir.mkdir(parents=True, exist_ok=True)
     scenario = load_scenario(scenario_file) if scenario_file is not None else None
     run = load_run(Path(bag_dir), scenario)
-    results = evaluate(run)
+    results = evaluate(run.excluding(*exclude) if exclude is not None else run)
     all_pass = bool(results) and all(r.passed for r in results)
     doc = {'scenario': run.scenario.name, 'all_pass': all_pass,
            'criteria': [r.as_json() for r in results],
            'run': {'bag': str(Path(bag_dir).resolve()),
                    'git_commit': run.custom_data.get('git_commit', 'unknown'),
-                   'mission_s': run.end_s, 'switch_times_s': {
+                   'mission_s': run.end_s,
+                   'excluded_window_s': list(exclude) if exclude is not None else None,
+                   'switch_times_s': {
                        f'uav{u}': run.switch_time(u) for u in run.odom},
                    'message_counts': dict(sorted(run.topic_counts.items()))}}
     tmp = out_dir / 'criteria.json.tmp'
@@ -84,7 +90,9 @@ def make_report(bag_dir: Path, out_dir: Path, scenario_file: Path | None = None,
           f'- mission time covered: {run.end_s:.1f} s; switch times: ' + ', '.join(
               f'UAV{u} {t:.2f} s' for u, t in ((u, run.switch_time(u)) for u in run.odom)
               if t is not None) or 'none',
-          f'- result: **{"every criterion passes" if all_pass else "FAILED"}**', '',
+          f'- result: **{"every criterion passes" if all_pass else "FAILED"}**'
+          + (f' (samples in [{exclude[0]:.2f}, {exclude[1]:.2f}] s excluded)' if exclude
+             else ''), '',
           '## Criteria', '', criteria_table(results), '']
     notes = [f'- {r.criterion_id}: {r.note}' for r in results if r.note]
     if notes:

@@ -60,6 +60,21 @@ class RunData:
             return None
         return float(tac['since'][idx[0]])
 
+    def excluding(self, start_s: float, end_s: float) -> 'RunData':
+        """
+        Return a copy without the samples stamped in [start_s, end_s] (e.g. a respawn window).
+
+        Tactic messages are kept (t_s and the executed-tactic pattern stay measurable).
+        """
+        def cut(groups: dict[int, Series]) -> dict[int, Series]:
+            out = {}
+            for key, series in groups.items():
+                keep = (series['t'] < start_s) | (series['t'] > end_s)
+                out[key] = {k: v[keep] for k, v in series.items()}
+            return out
+        return dataclasses.replace(self, odom=cut(self.odom), targets=cut(self.targets),
+                                   setpoints=cut(self.setpoints), states=cut(self.states))
+
     def first_switch_time(self) -> float | None:
         """Return the earliest switch time of any UAV, if any switched."""
         times = [t for t in (self.switch_time(u) for u in self.odom) if t is not None]

@@ -154,6 +154,7 @@ def _run(plan: RunPlan, env: dict[str, str], args: argparse.Namespace) -> int:
     up_at: float | None = None
     mission_t0: float | None = None
     sim_end = 0.0
+    events: list[dict[str, Any]] = []
     faults = _kill_faults(plan)
     hil_events = [{'start_s': t, 'payload': payload, 'done': False}
                   for t, payload in plan.hil_events]
@@ -184,6 +185,8 @@ def _run(plan: RunPlan, env: dict[str, str], args: argparse.Namespace) -> int:
                     sup.say(f'{child.key} exited with {code}: respawning '
                             f'({child.restarts + 1}/{MAX_RESTARTS})')
                     sup.respawn(child)
+                    events.append({'t_s': probe.sim_time_s if plan.use_sim_time else None,
+                                   'wall_s': now - t0, 'event': 'respawn', 'node': child.key})
                     continue
                 failures.append(f'{child.key} exited with {code}')
                 sup.say(f'{child.key} exited with {code}: a failure, stopping the run')
@@ -222,6 +225,8 @@ def _run(plan: RunPlan, env: dict[str, str], args: argparse.Namespace) -> int:
                         if key in sup.children:
                             sup.say(f'fault kill_node at t = {mission_s:.2f} s: SIGKILL {key}')
                             sup.kill(key)
+                            events.append({'t_s': mission_s, 'wall_s': now - t0,
+                                           'event': 'kill', 'node': key})
             for ev in hil_events:
                 if started and not ev['done'] and mission_s >= ev['start_s']:
                     ev['done'] = True
@@ -256,7 +261,8 @@ def _run(plan: RunPlan, env: dict[str, str], args: argparse.Namespace) -> int:
     summary = {'outcome': outcome, 'ok': ok, 'failures': failures, 'graph_up_s': up_at,
                'wall_s': wall, 'mission_s': sim_end,
                'speed': (sim_end / (wall - (up_at or 0.0))) if wall > (up_at or 0.0) else None,
-               'restarts': {c.key: c.restarts for c in sup.children.values() if c.restarts}}
+               'restarts': {c.key: c.restarts for c in sup.children.values() if c.restarts},
+               'events': events}
     (plan.run_dir / 'launch.json').write_text(json.dumps(summary, indent=1), encoding='utf-8')
     speed = summary['speed']
     sup.say(f'{outcome}: {"ok" if ok else "FAILED"}; mission {sim_end:.1f} s in {wall:.1f} s '
