@@ -41,6 +41,7 @@ from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 import rclpy
 from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from std_msgs.msg import Header
@@ -308,28 +309,27 @@ class TacticDecisionNode(Node):
         self._start_steady = time.monotonic()
 
         self._counters = DiagnosticCounters(self, hardware_id=f'uav{cfg.uav_id}')
-        self._tactic_pub = self.create_publisher(TacticDecision, 'tactic', TACTIC_QOS)
-        self._packet_pub = self.create_publisher(TargetPacket, PACKETS_TOPIC, TARGET_PACKETS_QOS)
+        self._tactic_pub = self._advertise(TacticDecision, 'tactic', TACTIC_QOS)
+        self._packet_pub = self._advertise(TargetPacket, PACKETS_TOPIC, TARGET_PACKETS_QOS)
         # Odometry arrives as CDR bytes: the node reads stamp, frame and position only (rclpy's
         # full deserialisation of an Odometry costs ~0.3 ms; conversions.odom_sample).
-        self._odom_sub = self.create_subscription(Odometry, 'odom', self._on_odom, ODOM_QOS,
-                                                  raw=True)
-        self._state_sub = self.create_subscription(
+        self._odom_sub = self._subscribe(Odometry, 'odom', self._on_odom, ODOM_QOS, raw=True)
+        self._state_sub = self._subscribe(
             ControllerState, 'controller_state', self._on_controller_state, CONTROLLER_STATE_QOS)
-        self._own_tactic_sub = self.create_subscription(
+        self._own_tactic_sub = self._subscribe(
             TacticDecision, 'tactic', self._on_own_tactic, TACTIC_QOS)
-        self._packet_sub = self.create_subscription(
+        self._packet_sub = self._subscribe(
             TargetPacket, PACKETS_TOPIC, self._on_packet, TARGET_PACKETS_QOS)
-        self._mission_sub = self.create_subscription(
+        self._mission_sub = self._subscribe(
             Header, '/mission/start', self._on_mission_start, MISSION_START_QOS)
         self._target_subs = [
-            self.create_subscription(
+            self._subscribe(
                 Odometry, f'/target{t.target_id}/odom',
                 lambda data, tid=t.target_id: self._on_target_odom(tid, data), ODOM_QOS,
                 raw=True)
             for t in cfg.targets]
         self._peer_subs = [
-            self.create_subscription(
+            self._subscribe(
                 TacticDecision, f'/uav{i}/tactic',
                 lambda msg, uid=i: self._on_peer_tactic(uid, msg), TACTIC_QOS)
             for i in self._peers]
@@ -353,6 +353,22 @@ class TacticDecisionNode(Node):
             f'{"lockstep" if self._lockstep else "timer"}; from parameters: '
             f'{[n for n, s in cfg.sources if s == "parameter"]}; boot_id {self._boot_id}'
             + (f'; packet fault {cfg.fault}' if cfg.fault.enabled else ''))
+
+    # Without the default QoS event handlers (incompatible QoS / type warnings: two waitables per
+    # entity) rclpy's executor rebuilds a wait set of ~14 instead of ~40 entities per callback,
+    # which was most of this node's CPU time. The QoS profiles are shared constants
+    # (ros_common), so an incompatible peer is a programming error caught by the tests.
+
+    def _subscribe(self, msg_type: Any, topic: str, callback: Any, qos: Any,
+                   raw: bool = False) -> Any:
+        return self.create_subscription(
+            msg_type, topic, callback, qos, raw=raw,
+            event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
+
+    def _advertise(self, msg_type: Any, topic: str, qos: Any) -> Any:
+        return self.create_publisher(
+            msg_type, topic, qos,
+            event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))
 
     def _declare(self, name: str, default: Any, description: str, value_range: Any) -> Any:
         """Declare a read-only parameter with its description and range; return its value."""
