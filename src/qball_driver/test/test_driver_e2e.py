@@ -121,13 +121,6 @@ class Probe(Node):
         msg.point.x, msg.point.y, msg.point.z = self.setpoint
         self._pub.publish(msg)
 
-    def publish_once(self, point: tuple[float, float, float]) -> None:
-        """Publish one extra setpoint (e.g. an invalid one) between the periodic ones."""
-        msg = PointStamped()
-        msg.header.frame_id = 'world'
-        msg.point.x, msg.point.y, msg.point.z = point
-        self._pub.publish(msg)
-
     def _on_odom(self, msg: Odometry) -> None:
         self.odom.append((time.time(), msg))
 
@@ -369,16 +362,19 @@ def test_hil_loop(hil_factory: Callable[..., Hil], up_axis: str, driver_role: st
              'the controller setpoint forwarded again after recovery')
 
     # A setpoint outside the arena box is clamped and counted; a non-finite one is rejected.
+    # (Published continuously: a depth-1 reader may overwrite a single sample under load.)
     mark = len(hil.gumstix.events)
-    probe.publish_once((math.nan, 0.0, 1.0))
+    probe.setpoint = (math.nan, 0.0, 1.0)
+    hil.wait(lambda: int(hil.diag('rejected/setpoint/non_finite', '0')) >= 1, 5.0,
+             'diagnostics to count the non-finite setpoint as rejected')
+    assert all(math.isfinite(c) for p in hil.setpoints_received(mark) for c in p)
     probe.setpoint = (5.0, -0.2, 1.0)
     hil.wait(lambda: any(close_to(p, (2.5, -0.2, 1.0), 1e-6)
                          for p in hil.setpoints_received(mark)), 3.0,
              'the clamped setpoint (x 5.0 -> 2.5) at fake_gumstix')
     assert all(p[0] <= 2.5 for p in hil.setpoints_received(mark))
-    hil.wait(lambda: int(hil.diag('out_of_range/setpoint', '0')) >= 1
-             and int(hil.diag('rejected/setpoint/non_finite', '0')) == 1, 3.0,
-             'diagnostics to count the clamped and the rejected setpoint')
+    hil.wait(lambda: int(hil.diag('out_of_range/setpoint', '0')) >= 1, 3.0,
+             'diagnostics to count the clamped setpoint')
 
     # 5. fake_motive stops: odom stops, the driver holds; a new fake_motive is picked up.
     hil.stop_emulator(hil.motive)
