@@ -41,20 +41,20 @@ TICK_NS = 20_000_000
 MPC_EVERY = 25
 UAV = 2  # the controller under test; UAV 1 (the chain head) is scripted
 TARGET = (1.6, 0.3)
-SWITCH_S = 3.0
+SWITCH_S = 2.0
 WAIT_S = 5.0  # bound of every wait for the controller (wall time)
 
 SCENARIO = {
     'format_version': 1,
     'name': 'node_test',
-    'description': 'mpc_controller node test: 2 UAVs, 1 s hover, target near UAV2',
+    'description': 'mpc_controller node test: 2 UAVs, 0.5 s hover, target near UAV2',
     'duration_s': 60.0,
     'model': 'R1',
     'timing': {'mpc_dt_s': 0.5, 'inner_rate_hz': RATE_HZ, 'sim_rate_hz': 100.0,
                'decision_dt_s': 0.5},
     'formation': {'topology': 'chain', 'altitude_m': 1.0, 'max_speed_mps': 0.5,
                   'path': {'start_m': [0.0, 2.0],
-                           'legs': [{'duration_s': 1.0, 'velocity_mps': [0.0, 0.0]},
+                           'legs': [{'duration_s': 0.5, 'velocity_mps': [0.0, 0.0]},
                                     {'duration_s': 1000.0, 'velocity_mps': [0.2, 0.0]}]}},
     'uavs': [{'id': 1, 'initial_m': [0.0, 2.0], 'slot_m': [0.0, 0.0]},
              {'id': 2, 'initial_m': [0.0, 0.3], 'slot_m': [0.0, -1.7]}],
@@ -121,9 +121,9 @@ class StandIn(Node):
         msg.pose.pose.orientation.w = 1.0
         if uav == 1:  # the chain head flies its slot exactly
             t = self.k / RATE_HZ
-            msg.pose.pose.position.x = 0.2 * max(t - 1.0, 0.0)
+            msg.pose.pose.position.x = 0.2 * max(t - 0.5, 0.0)
             msg.pose.pose.position.y = 2.0
-            msg.twist.twist.linear.x = 0.2 if t >= 1.0 else 0.0
+            msg.twist.twist.linear.x = 0.2 if t >= 0.5 else 0.0
         else:
             x, y, vx, vy = self.state[0]
             msg.pose.pose.position.x = float(x)
@@ -314,20 +314,20 @@ def _assert_valid_setpoints(setpoints: dict[int, list[tuple[float, float, float]
 
 
 @pytest.mark.parametrize('graph', [{'force_solver_failure': 2,
-                                    'force_solver_failure_from': 5}], indirect=True)
+                                    'force_solver_failure_from': 3}], indirect=True)
 def test_mission_modes_peers_restart_and_stale_odometry(graph: Graph) -> None:
     s = graph.stand_in
     graph.start()
     # Formation: UAV2 follows UAV1 (its chain predecessor) and subscribes to its odometry only.
-    graph.run_until(2.5)
+    graph.run_until(1.5)
     assert s.odom_pubs[1].get_subscription_count() == 1, 'no /uav1/odom subscription in formation'
-    # Through the switch at 3 s and the 1 s blend into the encirclement.
-    graph.run_until(6.0)
+    # Through the switch at 2 s and the 1 s blend into the encirclement.
+    graph.run_until(4.0)
     modes = _modes(s.states)
     assert modes[:4] == [ControllerState.MODE_HOVER, ControllerState.MODE_FORMATION,
                          ControllerState.MODE_BLENDING, ControllerState.MODE_ENCIRCLEMENT], modes
     assert s.odom_pubs[1].get_subscription_count() == 0, 'still subscribed to /uav1/odom'
-    # The forced solver failures (the 6th and 7th MPC ticks, t = 2.0 s and 2.5 s) are transient.
+    # The forced solver failures (the 4th and 5th MPC ticks, t = 1.5 s and 2.0 s) are transient.
     failed = [m for m in s.states if m.reason == ControllerState.REASON_SOLVER_FAILED]
     assert failed and all(m.mode == ControllerState.MODE_FORMATION and not m.solver_ok
                           for m in failed)
@@ -350,7 +350,7 @@ def test_mission_modes_peers_restart_and_stale_odometry(graph: Graph) -> None:
     graph.overrides = {}
     graph.start_controller()
     graph.step()  # waits (re-publishing the tick) until the new controller answers
-    graph.run_until(7.0)
+    graph.run_until(5.0)
     assert graph.spin_until(lambda: len(s.states) > n_states + 2, republish=False)
     resumed = [m.mode for m in s.states[n_states:]]
     assert resumed and all(m == ControllerState.MODE_ENCIRCLEMENT for m in resumed), resumed
@@ -378,15 +378,16 @@ def test_mission_modes_peers_restart_and_stale_odometry(graph: Graph) -> None:
     assert graph.spin_until(lambda: len(s.states) > n_states, republish=False)
     assert s.states[-1].mode == ControllerState.MODE_ENCIRCLEMENT, s.states[n_states:]
     assert _ns(s.states[-1].header.stamp) == s.t_ns
-    graph.run_until(8.0)
+    graph.run_until(6.0)
     _assert_valid_setpoints(s.setpoints)
     assert _max_step_per_window(s.setpoints) <= 0.5
 
 
+@pytest.mark.parametrize('graph', [{'emergency_descent_mps': 1.0}], indirect=True)
 def test_emergency_stop_descends_in_place_and_stays(graph: Graph) -> None:
     s = graph.stand_in
     graph.start()
-    graph.run_until(2.0)
+    graph.run_until(1.5)
     s.estop_pub.publish(Empty())
     assert graph.spin_until(lambda: graph.controller.count_publishers('/emergency_stop') >= 1,
                             republish=False)
@@ -397,7 +398,7 @@ def test_emergency_stop_descends_in_place_and_stays(graph: Graph) -> None:
                             timeout_s=0.2, republish=False):
             break
     assert s.states[-1].reason == ControllerState.REASON_EMERGENCY_STOP
-    graph.run_until(2.0 + 1.2 / 0.3)  # 1 m at 0.3 m/s, and some more
+    graph.run_until(1.5 + 1.5)  # 1 m at 1 m/s, and some more
     after = [m for m in s.states if _ns(m.header.stamp) > stop_ns]
     assert after and all(m.mode == ControllerState.MODE_FAILSAFE
                          and m.reason == ControllerState.REASON_EMERGENCY_STOP for m in after)
@@ -416,23 +417,24 @@ def test_emergency_stop_descends_in_place_and_stays(graph: Graph) -> None:
     _assert_valid_setpoints(s.setpoints)
 
 
+@pytest.mark.parametrize('graph', [{'land_descent_mps': 1.0}], indirect=True)
 def test_land_service_lands_in_place(graph: Graph) -> None:
     s = graph.stand_in
     graph.start()
-    graph.run_until(2.0)
+    graph.run_until(1.5)
     assert s.land_client.wait_for_service(timeout_sec=WAIT_S)
     future = s.land_client.call_async(Trigger.Request())
     assert graph.spin_until(future.done, republish=False)
     assert future.result().success
     land_ns = s.t_ns
     reasons = []
-    for _ in range(int(12.0 * RATE_HZ)):
+    for _ in range(int(8.0 * RATE_HZ)):
         graph.step()
         reasons = [m.reason for m in s.states if _ns(m.header.stamp) > land_ns]
         if reasons and reasons[-1] == ControllerState.REASON_LANDED:
             break
     assert ControllerState.REASON_LANDING in reasons
-    assert reasons[-1] == ControllerState.REASON_LANDED, 'not landed after 12 s'
+    assert reasons[-1] == ControllerState.REASON_LANDED, 'not landed after 8 s'
     assert s.states[-1].mode == ControllerState.MODE_FAILSAFE
     assert s.z <= 0.1
     path = [s.setpoints[t][-1] for t in sorted(s.setpoints) if t > land_ns]
@@ -504,16 +506,16 @@ def test_sim_time_jump_backwards_gives_bad_input_failsafe(graph: Graph) -> None:
 def test_silent_decision_node_tactic_kept_for_target_timeout(graph: Graph) -> None:
     s = graph.stand_in
     graph.start()
-    graph.run_until(4.6)  # encircling since 4.0 s; the last decision is stamped 4.5 s
+    graph.run_until(3.6)  # encircling since 3.0 s; the last decision is stamped 3.5 s
     assert graph.spin_until(lambda: s.states[-1].mode == ControllerState.MODE_ENCIRCLEMENT,
                             republish=False)
     s.publish_own_tactic = False
-    graph.run_until(5.9)
-    kept = [m.mode for m in s.states if 4.6e9 <= _ns(m.header.stamp) <= 5.9e9]
+    graph.run_until(4.9)
+    kept = [m.mode for m in s.states if 3.6e9 <= _ns(m.header.stamp) <= 4.9e9]
     assert kept and all(m == ControllerState.MODE_ENCIRCLEMENT for m in kept), kept
-    graph.run_until(6.6)  # expired at 5.5 s, seen at the 6.0 s MPC tick: blending back
-    assert graph.spin_until(lambda: _ns(s.states[-1].header.stamp) >= 6.0e9, republish=False)
-    left = [m.mode for m in s.states if _ns(m.header.stamp) >= 6.0e9]
+    graph.run_until(5.6)  # expired at 4.5 s, seen at the 5.0 s MPC tick: blending back
+    assert graph.spin_until(lambda: _ns(s.states[-1].header.stamp) >= 5.0e9, republish=False)
+    left = [m.mode for m in s.states if _ns(m.header.stamp) >= 5.0e9]
     assert left[0] == ControllerState.MODE_BLENDING, left
     assert graph.controller._counters.get('tactic_expired') == 1
     _assert_valid_setpoints(s.setpoints)

@@ -8,6 +8,7 @@ odometry twists in the message's ``child_frame_id`` (REP 105), rotated into ``wo
 """
 
 import math
+import struct
 
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PointStamped
@@ -17,13 +18,18 @@ from uav_tactics_control.core import ENCIRCLEMENT, FORMATION, MpcOutput, PeerInf
 from uav_tactics_msgs.msg import ControllerState, TacticDecision
 
 __all__ = [
+    'OdomFields',
     'OdomSample',
+    'SetpointEncoder',
     'TacticSample',
     'fill_controller_state',
     'fill_setpoint',
     'ns_to_time',
     'odometry_fault',
+    'odometry_fields_fault',
+    'odometry_fields_to_sample',
     'odometry_to_sample',
+    'parse_odometry_cdr',
     'peer_info',
     'tactic_fault',
     'tactic_input',
@@ -350,3 +356,144 @@ def _nan_unless_finite(value: float) -> float:
 def _nan_unless_non_negative(value: float) -> float:
     value = float(value)
     return value if math.isfinite(value) and value >= 0.0 else NAN
+
+
+# ---- CDR fast paths (the hot path of the lockstep graph: one odometry in, one setpoint out per
+# tick). Plain XCDR1 as rmw_fastrtps writes it: a 4-byte encapsulation header (0x0001 little
+# endian, 0x0000 big endian), then the fields, each aligned to its size relative to the end of the
+# header. Parsing Odometry by hand skips the two 36-double covariances that a full
+# deserialization converts to arrays.
+
+_ENCAPSULATION_LE = b'\x00\x01\x00\x00'
+_ENCAPSULATION_BE = b'\x00\x00\x00\x00'
+
+
+class OdomFields:
+    """
+    The fields of a nav_msgs/Odometry that the controller uses (see :func:`parse_odometry_cdr`).
+
+    Attributes
+    ----------
+    stamp_ns : int
+        ``header.stamp`` [ns].
+    frame_id, child_frame_id : str
+        Frames of the pose and of the twist.
+    position : tuple
+        (x, y, z) [m].
+    orientation : tuple
+        (x, y, z, w) unit quaternion.
+    linear : tuple
+        (vx, vy, vz) twist in ``child_frame_id`` [m/s].
+
+    """
+
+    __slots__ = ('stamp_ns', 'frame_id', 'child_frame_id', 'position', 'orientation', 'linear')
+
+    def __init__(self, stamp_ns: int, frame_id: str, child_frame_id: str,
+                 position: tuple[float, float, float],
+                 orientation: tuple[float, float, float, float],
+                 linear: tuple[float, float, float]) -> None:
+        self.stamp_ns = stamp_ns
+        self.frame_id = frame_id
+        self.child_frame_id = child_frame_id
+        self.position = position
+        self.orientation = orientation
+        self.linear = linear
+
+
+def _cdr_string(data: bytes, offset: int, endian: str) -> tuple[str, int]:
+    offset = (offset + 3) & ~3
+    (length,) = struct.unpack_from(endian + 'I', data, 4 + offset)
+    start = 4 + offset + 4
+    if length < 1 or start + length > len(data):
+        raise ValueError('bad string length')
+    return data[start:start + length - 1].decode('utf-8'), offset + 4 + length
+
+
+def parse_odometry_cdr(data: bytes) -> OdomFields | None:
+    """
+    Parse the CDR bytes of a nav_msgs/Odometry; None when they are not a well-formed message.
+
+    Parameters
+    ----------
+    data
+        The serialized message (a ``raw=True`` subscription's callback argument).
+
+    Returns
+    -------
+    OdomFields | None
+        Stamp, frames, position, orientation and the linear twist.
+
+    """
+    try:
+        head = bytes(data[:4])
+        if head == _ENCAPSULATION_LE:
+            endian = '<'
+        elif head == _ENCAPSULATION_BE:
+            endian = '>'
+        else:
+            return None
+        sec, nanosec = struct.unpack_from(endian + 'iI', data, 4)
+        frame_id, offset = _cdr_string(data, 8, endian)
+        child_frame_id, offset = _cdr_string(data, offset, endian)
+        offset = (offset + 7) & ~7
+        pose = struct.unpack_from(endian + '7d', data, 4 + offset)
+        offset += 7 * 8 + 36 * 8  # the pose, then its covariance
+        linear = struct.unpack_from(endian + '3d', data, 4 + offset)
+        if 4 + offset + 6 * 8 + 36 * 8 > len(data):
+            return None
+    except (struct.error, ValueError, UnicodeDecodeError):
+        return None
+    return OdomFields(sec * 1_000_000_000 + nanosec, frame_id, child_frame_id, pose[0:3],
+                      pose[3:7], linear)
+
+
+def odometry_fields_fault(f: OdomFields, child_frame_id: str) -> str:
+    """Return why parsed odometry is invalid ('' when valid); the causes of odometry_fault."""
+    if f.frame_id != WORLD_FRAME:
+        return 'frame_id'
+    if f.child_frame_id != child_frame_id:
+        return 'child_frame_id'
+    values = f.position + f.orientation + f.linear
+    if not all(math.isfinite(v) for v in values):
+        return 'non_finite'
+    qx, qy, qz, qw = f.orientation
+    if abs(qx * qx + qy * qy + qz * qz + qw * qw - 1.0) > 2.0 * _QUATERNION_TOLERANCE:
+        return 'bad_quaternion'
+    return ''
+
+
+def odometry_fields_to_sample(f: OdomFields) -> OdomSample:
+    """Convert valid parsed odometry to an :class:`OdomSample` (twist rotated into world)."""
+    x, y, z = f.position
+    qx, qy, qz, qw = f.orientation
+    lx, ly, lz = f.linear
+    if qx == 0.0 and qy == 0.0 and qz == 0.0:
+        return OdomSample(f.stamp_ns, x, y, z, lx, ly)
+    vx = ((1.0 - 2.0 * (qy * qy + qz * qz)) * lx + 2.0 * (qx * qy - qz * qw) * ly
+          + 2.0 * (qx * qz + qy * qw) * lz)
+    vy = (2.0 * (qx * qy + qz * qw) * lx + (1.0 - 2.0 * (qx * qx + qz * qz)) * ly
+          + 2.0 * (qy * qz - qx * qw) * lz)
+    return OdomSample(f.stamp_ns, x, y, z, vx, vy)
+
+
+class SetpointEncoder:
+    """
+    Serialize a geometry_msgs/PointStamped (fixed frame) into CDR bytes for ``publish(bytes)``.
+
+    The bytes are laid out once; each call packs only the stamp and the point.
+    """
+
+    def __init__(self, frame_id: str = WORLD_FRAME) -> None:
+        frame = frame_id.encode('utf-8') + b'\x00'
+        body = struct.pack('<iI', 0, 0) + struct.pack('<I', len(frame)) + frame
+        body += b'\x00' * ((-len(body)) % 8)
+        self._point_offset = 4 + len(body)
+        self._buffer = bytearray(_ENCAPSULATION_LE + body + b'\x00' * 24)
+
+    def encode(self, stamp_ns: int, x_m: float, y_m: float, z_m: float) -> bytes:
+        """Return the CDR bytes of the setpoint (X_d, Y_d, Z_d) [m] stamped ``stamp_ns``."""
+        sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+        struct.pack_into('<iI', self._buffer, 4, sec, nanosec)
+        struct.pack_into('<3d', self._buffer, self._point_offset, x_m, y_m, z_m)
+        return bytes(self._buffer)

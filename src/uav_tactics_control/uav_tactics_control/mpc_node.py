@@ -232,15 +232,18 @@ class MpcControllerNode(Node):
 
         # ---- entities
         self._counters = DiagnosticCounters(self, hardware_id=f'uav{self._uav_id}')
-        self._setpoint_msg = PointStamped()
-        self._setpoint_msg.header.frame_id = conversions.WORLD_FRAME
+        self._setpoint_encoder = conversions.SetpointEncoder(conversions.WORLD_FRAME)
         self._state_msg = ControllerState()
         self._state_header = Header()
         self._state_header.frame_id = conversions.WORLD_FRAME
         self._setpoint_pub = self.create_publisher(PointStamped, 'setpoint', SETPOINT_QOS)
         self._state_pub = self.create_publisher(ControllerState, 'controller_state',
                                                 CONTROLLER_STATE_QOS)
-        self._odom_sub = self.create_subscription(Odometry, 'odom', self._on_odom, ODOM_QOS)
+        # Odometry is parsed from its CDR bytes (raw): a full deserialization converts two
+        # 36-double covariances per message, ~15x the cost of the fields the controller reads.
+        self._odom_sub = self.create_subscription(Odometry, 'odom', self._on_odom, ODOM_QOS,
+                                                  raw=True)
+        self._own_tactic_topic = self.resolve_topic_name('tactic')
         self._tactic_subs = [self.create_subscription(
             TacticDecision, 'tactic', lambda m: self._on_tactic(m, self._uav_id), TACTIC_QOS)]
         for peer in self._peer_ids:
@@ -339,9 +342,15 @@ class MpcControllerNode(Node):
             return 'stamp_too_old'
         return ''
 
-    def _on_odom(self, msg: Odometry) -> None:
-        fault = conversions.odometry_fault(msg, self._child_frame)
-        stamp_ns = conversions.time_to_ns(msg.header.stamp)
+    def _on_odom(self, data: bytes) -> None:
+        fields = conversions.parse_odometry_cdr(data)
+        if fields is None:
+            self._counters.reject('odom', 'malformed')
+            self.get_logger().warning('rejected own odometry: malformed',
+                                      throttle_duration_sec=1.0)
+            return
+        stamp_ns = fields.stamp_ns
+        fault = conversions.odometry_fields_fault(fields, self._child_frame)
         if not fault:
             fault = self._stamp_fault(stamp_ns)
         own = self._own
@@ -358,14 +367,18 @@ class MpcControllerNode(Node):
                                       throttle_duration_sec=1.0)
             return
         self._counters.accept('odom')
-        self._own = conversions.odometry_to_sample(msg)
+        self._own = conversions.odometry_fields_to_sample(fields)
         if self._lockstep:
             self._guard.trigger()
 
-    def _on_peer_odom(self, msg: Odometry, peer: int) -> None:
+    def _on_peer_odom(self, data: bytes, peer: int) -> None:
         key = f'uav{peer}/odom'
-        fault = conversions.odometry_fault(msg, f'uav{peer}/base_link')
-        stamp_ns = conversions.time_to_ns(msg.header.stamp)
+        fields = conversions.parse_odometry_cdr(data)
+        if fields is None:
+            self._counters.reject(key, 'malformed')
+            return
+        stamp_ns = fields.stamp_ns
+        fault = conversions.odometry_fields_fault(fields, f'uav{peer}/base_link')
         if not fault:
             fault = self._stamp_fault(stamp_ns)
         last = self._peer_odom.get(peer)
@@ -380,7 +393,7 @@ class MpcControllerNode(Node):
                                       throttle_duration_sec=1.0)
             return
         self._counters.accept(key)
-        self._peer_odom[peer] = conversions.odometry_to_sample(msg)
+        self._peer_odom[peer] = conversions.odometry_fields_to_sample(fields)
 
     def _on_tactic(self, msg: TacticDecision, uav: int) -> None:
         key = 'tactic' if uav == self._uav_id else f'uav{uav}/tactic'
@@ -402,6 +415,8 @@ class MpcControllerNode(Node):
         history.append(sample)
         if len(history) > _TACTIC_HISTORY:
             del history[0]
+        if uav == self._uav_id and len(history) == 1:
+            self._guard.trigger()  # a tick may be waiting for the first decision
 
     def _on_mission_start(self, msg: Header) -> None:
         if msg.frame_id not in (conversions.WORLD_FRAME, ''):
@@ -510,8 +525,12 @@ class MpcControllerNode(Node):
                 self._set_mode(tick_ns, MODE_FAILSAFE, REASON_ODOM_STALE, 'no odometry yet',
                                NAN, None)
             return
-        if start_ns is None and not self._start_waited and not self._estop:
-            return  # wait for the latched /mission/start (a restarted controller resumes)
+        if not self._start_waited and not self._estop and self._core.last_output is None:
+            if start_ns is None:
+                return  # wait for the latched /mission/start (a restarted controller resumes)
+            if (tick_ns > start_ns and self._uav_id not in self._tactics
+                    and self.count_publishers(self._own_tactic_topic) > 0):
+                return  # restarted mid-mission: wait for the decision node's latched tactic
         self._answered_ns = tick_ns
         age_ns = tick_ns - own.stamp_ns
         age_s = 1e-9 * max(age_ns, 0)
@@ -588,8 +607,7 @@ class MpcControllerNode(Node):
                 reason = last.reason
                 detail = last.solver_status
         sp = self._safe_setpoint(tick_ns, sp)
-        conversions.fill_setpoint(self._setpoint_msg, tick_ns, sp[0], sp[1], sp[2], None)
-        self._setpoint_pub.publish(self._setpoint_msg)
+        self._setpoint_pub.publish(self._setpoint_encoder.encode(tick_ns, sp[0], sp[1], sp[2]))
         if publish_state or mode != self._mode or reason != self._reason:
             with_out = start_ns is not None and (mode != MODE_FAILSAFE
                                                  or reason == REASON_SOLVER_FAILED)
@@ -670,7 +688,7 @@ class MpcControllerNode(Node):
             if peer not in self._peer_subs and peer in self._peer_ids:
                 self._peer_subs[peer] = self.create_subscription(
                     Odometry, odom_topic(peer), lambda m, peer=peer: self._on_peer_odom(m, peer),
-                    ODOM_QOS)
+                    ODOM_QOS, raw=True)
         for peer in list(self._peer_subs):
             if peer in needed:
                 continue
