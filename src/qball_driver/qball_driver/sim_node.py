@@ -48,7 +48,7 @@ from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedE
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.serialization import deserialize_message, serialize_message
+from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Header
 from uav_tactics_control.ros_common import (
@@ -61,7 +61,6 @@ import yaml
 __all__ = ['SimNode', 'main', 'parse_point_stamped', 'parse_stamp_ns']
 
 _NS = 1_000_000_000
-_SENTINELS = (1.0e-300, 2.0e-300, 3.0e-300, 4.0e-300, 5.0e-300, 6.0e-300)
 
 
 def parse_stamp_ns(data: bytes) -> int | None:
@@ -108,52 +107,57 @@ class _OdomTemplate:
     """
     A serialized nav_msgs/Odometry whose stamp, position and linear twist are packed in place.
 
-    The offsets are found by serializing the message once with sentinel values, so the layout
-    comes from rclpy's own serializer.
+    The bytes are written here (little-endian XCDR1, zero padding, so that two runs publish
+    identical bytes: rclpy's serializer leaves padding bytes uninitialised) and checked once
+    against rclpy's deserializer.
     """
 
     def __init__(self, frame_id: str, child_frame_id: str,
                  pos_var_m2: float, vel_var_m2ps2: float) -> None:
-        msg = Odometry()
-        msg.header.frame_id = frame_id
-        msg.child_frame_id = child_frame_id
-        msg.pose.pose.orientation.w = 1.0
-        for i in range(3):
-            msg.pose.covariance[7 * i] = pos_var_m2
-            msg.twist.covariance[7 * i] = vel_var_m2ps2
-        msg.header.stamp.sec = 0x1234567
-        msg.header.stamp.nanosec = 0x7654321
+        buf = bytearray(b'\x00\x01\x00\x00')
+
+        def align(n: int) -> None:
+            buf.extend(bytes(-(len(buf) - 4) % n))
+
+        def string(text: str) -> None:
+            raw = text.encode('utf-8') + b'\x00'
+            align(4)
+            buf.extend(struct.pack('<I', len(raw)))
+            buf.extend(raw)
+
+        def covariance(var: float) -> None:
+            buf.extend(struct.pack('<36d', *[var if i % 7 == 0 else 0.0 for i in range(36)]))
+
+        buf.extend(struct.pack('<iI', 0, 0))
+        string(frame_id)
+        string(child_frame_id)
+        align(8)
+        self._pos_at = len(buf)
+        buf.extend(struct.pack('<7d', 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0))
+        covariance(pos_var_m2)
+        self._vel_at = len(buf)
+        buf.extend(struct.pack('<6d', 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+        covariance(vel_var_m2ps2)
+        self.data = buf
+        probe = self.fill(1_234_567_891, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0)
+        msg = deserialize_message(probe, Odometry)
         p, v = msg.pose.pose.position, msg.twist.twist.linear
-        p.x, p.y, p.z, v.x, v.y, v.z = _SENTINELS
-        data = bytearray(serialize_message(msg))
-        self.little = bool(data[1] & 1)
-        e = '<' if self.little else '>'
-        self._stamp_fmt = e + 'iI'
-        self._vec_fmt = e + '3d'
-        if struct.unpack_from(self._stamp_fmt, data, 4) != (0x1234567, 0x7654321):
-            raise RuntimeError('unexpected Odometry CDR layout (stamp)')
-        offsets = []
-        for value in _SENTINELS:
-            raw = struct.pack(e + 'd', value)
-            at = data.find(raw)
-            if at < 0 or data.find(raw, at + 1) >= 0:
-                raise RuntimeError('unexpected Odometry CDR layout (sentinel)')
-            offsets.append(at)
-        if offsets[1] != offsets[0] + 8 or offsets[2] != offsets[0] + 16 or \
-                offsets[4] != offsets[3] + 8 or offsets[5] != offsets[3] + 16:
-            raise RuntimeError('unexpected Odometry CDR layout (vectors)')
-        self._pos_at = offsets[0]
-        self._vel_at = offsets[3]
-        self.data = data
+        if ((msg.header.stamp.sec, msg.header.stamp.nanosec) != (1, 234_567_891)
+                or (msg.header.frame_id, msg.child_frame_id) != (frame_id, child_frame_id)
+                or (p.x, p.y, p.z, v.x, v.y, v.z) != (1.0, 2.0, 3.0, 4.0, 5.0, 6.0)
+                or msg.pose.pose.orientation.w != 1.0
+                or msg.pose.covariance[7] != pos_var_m2
+                or msg.twist.covariance[35] != vel_var_m2ps2):
+            raise RuntimeError('the hand-written Odometry CDR does not round-trip')
         self.fill(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
     def fill(self, stamp_ns: int, x: float, y: float, z: float,
              vx: float, vy: float, vz: float) -> bytes:
         """Pack one sample and return the serialized message."""
         data = self.data
-        struct.pack_into(self._stamp_fmt, data, 4, stamp_ns // _NS, stamp_ns % _NS)
-        struct.pack_into(self._vec_fmt, data, self._pos_at, x, y, z)
-        struct.pack_into(self._vec_fmt, data, self._vel_at, vx, vy, vz)
+        struct.pack_into('<iI', data, 4, stamp_ns // _NS, stamp_ns % _NS)
+        struct.pack_into('<3d', data, self._pos_at, x, y, z)
+        struct.pack_into('<3d', data, self._vel_at, vx, vy, vz)
         return bytes(data)
 
 
@@ -236,9 +240,9 @@ class SimNode(Node):
         self._target_templates = [_OdomTemplate('world', f'target{tid}/base_link', 0.0, 0.0)
                                   for tid in self._target_ids]
         self._clock_pub = self.create_publisher(ClockMsg, '/clock', CLOCK_QOS)
-        clock_data = bytearray(serialize_message(ClockMsg()))
-        self._clock_data = clock_data
-        self._clock_fmt = '<iI' if clock_data[1] & 1 else '>iI'
+        self._clock_data = bytearray(b'\x00\x01\x00\x00' + bytes(8))  # XCDR1 LE, Clock
+        self._clock_fmt = '<iI'
+        self._publish_clock_check()
         self._start_pub = self.create_publisher(Header, '/mission/start', MISSION_START_QOS)
 
         # Lockstep bookkeeping for the tick being waited for.
@@ -476,6 +480,12 @@ class SimNode(Node):
             self._free_timer.reset()
 
     # ------------------------------------------------------------------ publishing
+    def _publish_clock_check(self) -> None:
+        struct.pack_into(self._clock_fmt, self._clock_data, 4, 3, 5)
+        clock = deserialize_message(bytes(self._clock_data), ClockMsg).clock
+        if (clock.sec, clock.nanosec) != (3, 5):
+            raise RuntimeError('the hand-written Clock CDR does not round-trip')
+
     def _publish_clock(self, stamp_ns: int) -> None:
         struct.pack_into(self._clock_fmt, self._clock_data, 4, stamp_ns // _NS, stamp_ns % _NS)
         self._clock_pub.publish(bytes(self._clock_data))
