@@ -22,9 +22,11 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.serialization import deserialize_message, serialize_message
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Empty, Header
 from std_srvs.srv import Trigger
+from uav_tactics_control import conversions
 from uav_tactics_control.model import PlantModel
 from uav_tactics_control.mpc_node import MpcControllerNode
 from uav_tactics_control.ros_common import (CLOCK_QOS, CONTROLLER_STATE_QOS, DIAGNOSTICS_QOS,
@@ -593,3 +595,58 @@ def test_lab_system_clock_hovers_then_follows_the_mission(
         executor.shutdown()
         node.destroy_node()
         peer.destroy_node()
+
+
+# ---- conversions (pure; no graph)
+
+def _odometry(rng: np.random.Generator, frame: str, child: str) -> Odometry:
+    msg = Odometry()
+    msg.header.stamp = _time(int(rng.integers(0, 10**12)))
+    msg.header.frame_id = frame
+    msg.child_frame_id = child
+    p, v, w = rng.normal(size=3), rng.normal(size=3), rng.normal(size=3)
+    q = rng.normal(size=4)
+    q /= np.linalg.norm(q)
+    msg.pose.pose.position.x, msg.pose.pose.position.y, msg.pose.pose.position.z = p
+    (msg.pose.pose.orientation.x, msg.pose.pose.orientation.y, msg.pose.pose.orientation.z,
+     msg.pose.pose.orientation.w) = q
+    msg.twist.twist.linear.x, msg.twist.twist.linear.y, msg.twist.twist.linear.z = v
+    msg.twist.twist.angular.x, msg.twist.twist.angular.y, msg.twist.twist.angular.z = w
+    msg.pose.covariance = rng.normal(size=36)
+    msg.twist.covariance = rng.normal(size=36)
+    return msg
+
+
+def test_odometry_cdr_parser_matches_the_message_path() -> None:
+    rng = np.random.default_rng(3)
+    for i in range(50):
+        frame = ('world', '', 'w' * (i % 9))[i % 3]
+        child = f'uav{i}/base_link'[: i % 17]
+        msg = _odometry(rng, frame, child)
+        fields = conversions.parse_odometry_cdr(serialize_message(msg))
+        assert fields is not None
+        assert (fields.frame_id, fields.child_frame_id) == (frame, child)
+        assert (conversions.odometry_fields_fault(fields, child)
+                == conversions.odometry_fault(msg, child))
+        a = conversions.odometry_fields_to_sample(fields)
+        b = conversions.odometry_to_sample(msg)
+        assert (a.stamp_ns, a.x, a.y, a.z, a.vx, a.vy) == (b.stamp_ns, b.x, b.y, b.z, b.vx, b.vy)
+    # The twist is rotated out of the child frame: yaw +90 deg turns body x into world y.
+    msg = _odometry(rng, 'world', 'uav1/base_link')
+    q = msg.pose.pose.orientation
+    q.x, q.y, q.z, q.w = 0.0, 0.0, math.sqrt(0.5), math.sqrt(0.5)
+    msg.twist.twist.linear.x, msg.twist.twist.linear.y, msg.twist.twist.linear.z = 0.3, 0.0, 0.0
+    sample = conversions.odometry_fields_to_sample(
+        conversions.parse_odometry_cdr(serialize_message(msg)))
+    assert (sample.vx, sample.vy) == pytest.approx((0.0, 0.3))
+    data = serialize_message(msg)
+    for bad in (b'', b'\x00\x01\x00\x00', data[:60], data[:-8], b'\x07\x07' + data[2:]):
+        assert conversions.parse_odometry_cdr(bad) is None
+
+
+def test_setpoint_encoder_round_trip() -> None:
+    encoder = conversions.SetpointEncoder('world')
+    for stamp_ns, point in ((0, (0.0, 0.0, 0.0)), (123_456_789_012, (1.5, -2.25, 2.8))):
+        msg = deserialize_message(encoder.encode(stamp_ns, *point), PointStamped)
+        assert _ns(msg.header.stamp) == stamp_ns and msg.header.frame_id == 'world'
+        assert (msg.point.x, msg.point.y, msg.point.z) == point
