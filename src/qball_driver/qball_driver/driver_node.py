@@ -144,7 +144,10 @@ class QballDriverNode(Node):
         except ValueError as err:
             raise DriverStartError(f'gumstix link: {err}') from None
         self._link = GumstixLink(link_config)
-        self._link_timer = self.create_timer(1.0 / cfg.setpoint_rate_hz, self._on_link_tick)
+        self._link_connected = False
+        # Steady clock: a wall-clock step (NTP) must not stall or burst the setpoint stream.
+        self._link_timer = self.create_timer(1.0 / cfg.setpoint_rate_hz, self._on_link_tick,
+                                             clock=self._steady)
         self._diag_timer = self.create_timer(1.0, self._on_diagnostics, clock=self._steady)
         mode = (f'multicast {cfg.natnet_multicast_group}' if cfg.natnet_multicast_group
                 else 'unicast')
@@ -343,6 +346,16 @@ class QballDriverNode(Node):
 
     def _on_link_tick(self) -> None:
         now = time.monotonic()
+        connected = self._link.connected
+        if connected != self._link_connected:
+            self._link_connected = connected
+            stats = self._link.stats()
+            if connected:
+                self.get_logger().info(f'Gumstix link up: peer {stats.peer}, '
+                                       f'{stats.connects} connect(s)')
+            else:
+                self.get_logger().warning(f'Gumstix link down ({stats.last_error}): '
+                                          'reconnecting with backoff')
         for body in self._bodies:
             event = body.tracker.on_tick(now)
             if event is not None:
@@ -405,6 +418,15 @@ class QballDriverNode(Node):
                     'connect_failures', 'disconnects'):
             c.set_value(f'gumstix/{key}', getattr(g, key))
         c.set_value('gumstix/connected', g.connected)
+        if not g.connected:
+            self.get_logger().warning(
+                f'Gumstix link {self._config.gumstix_uri} ({self._config.gumstix_role}) not '
+                f'connected: {g.last_error or "waiting for the peer"}', throttle_duration_sec=5.0)
+        if not n.streaming:
+            self.get_logger().warning(
+                f'no NatNet frames from {self._config.natnet_server_address}:'
+                f'{self._config.natnet_command_port}: {n.last_error or "waiting"}',
+                throttle_duration_sec=5.0)
         c.set_value('setpoint/clamped', self._governor.clamped_count)
         c.set_value('mode', self._governor.mode.value)
         for body in self._bodies:
