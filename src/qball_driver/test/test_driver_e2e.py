@@ -3,11 +3,14 @@ Hardware-in-the-loop on loopback: fake_motive + the real qball_driver + fake_gum
 
 Every process is a subprocess in its own process group on 127.0.0.1 with ephemeral ports; the
 test itself is an rclpy node in a private context that publishes ``/uav1/setpoint`` and reads
-``/uav1/odom`` and ``/diagnostics``. One run per (up_axis, driver's gumstix_role, gumstix_frame):
-a setpoint step moves the simulated vehicle and comes back on odom with the right axes; an
-untracked body and a stopped fake_motive each stop odom within mocap_timeout_s while the Gumstix
-gets the last valid position; both recover without a restart; fake_gumstix is killed and started
-again and the link reconnects; Ctrl-C on the driver sends the stop command.
+``/uav1/odom``, ``/target1/odom`` and ``/diagnostics``. One run per (up_axis, driver's
+gumstix_role, gumstix_frame, NatNet version): a setpoint step moves the simulated vehicle and
+comes back on odom with the right axes; an untracked body and a stopped fake_motive each stop
+odom within mocap_timeout_s while the Gumstix gets the last valid position; both recover without
+a restart; fake_gumstix is killed and started again and the link reconnects; Ctrl-C on the
+driver sends the stop command. The only fixed waits are the windows in which the test asserts
+that nothing arrives (no odometry while the body is lost); every other wait is a bounded spin
+until an event.
 """
 
 import math
@@ -146,8 +149,10 @@ def position(msg: Odometry) -> tuple[float, float, float]:
 class Hil:
     """The three processes of one run, the probe, and bounded waits that keep ROS spinning."""
 
-    def __init__(self, tmp_path: Path, up_axis: str, driver_role: str, frame: str) -> None:
+    def __init__(self, tmp_path: Path, up_axis: str, driver_role: str, frame: str,
+                 natnet_version: str) -> None:
         self.tmp_path = tmp_path
+        self.natnet_version = natnet_version
         self.up_axis = up_axis
         self.driver_role = driver_role
         self.frame = frame
@@ -168,7 +173,7 @@ class Hil:
     def start_motive(self) -> None:
         self.motive = EmulatorProcess('fake_motive', [
             '--command-port', str(self.command_port), '--pose-port', str(self.pose_port),
-            '--up-axis', self.up_axis, '--body', '1:uav1', '--natnet-version', '3.0',
+            '--up-axis', self.up_axis, '--body', '1:uav1', '--natnet-version', self.natnet_version,
             '--target', TARGET_ARG],
             cwd=ROOT).start()
         self._procs.append(self.motive)
@@ -276,8 +281,8 @@ def close_to(a: tuple[float, ...], b: tuple[float, ...], tol: float) -> bool:
 def hil_factory(tmp_path: Path):
     runs: list[Hil] = []
 
-    def make(up_axis: str, driver_role: str, frame: str) -> Hil:
-        run = Hil(tmp_path, up_axis, driver_role, frame)
+    def make(up_axis: str, driver_role: str, frame: str, natnet_version: str) -> Hil:
+        run = Hil(tmp_path, up_axis, driver_role, frame, natnet_version)
         runs.append(run)
         return run
 
@@ -289,11 +294,11 @@ def hil_factory(tmp_path: Path):
 
 
 @pytest.mark.skipif(not DRIVER.is_file(), reason='workspace not built: run scripts/setup')
-@pytest.mark.parametrize(('up_axis', 'driver_role', 'frame'),
-                         [('y', 'client', 'motive'), ('z', 'server', 'world')])
+@pytest.mark.parametrize(('up_axis', 'driver_role', 'frame', 'natnet_version'),
+                         [('y', 'client', 'motive', '3.0'), ('z', 'server', 'world', '4.1')])
 def test_hil_loop(hil_factory: Callable[..., Hil], up_axis: str, driver_role: str,
-                  frame: str) -> None:
-    hil = hil_factory(up_axis, driver_role, frame)
+                  frame: str, natnet_version: str) -> None:
+    hil = hil_factory(up_axis, driver_role, frame, natnet_version)
     probe = hil.probe
     hil.start_motive()
     # The vehicle first: fake_motive streams an announced body at the origin until the first
