@@ -327,9 +327,10 @@ def test_three_uav_chain_delivers_through_uav2_exactly_once(graph, tmp_path, rul
     assert int(counters['out_of_range/target_packets']) >= len(originals)
     uav3 = graph.answer(3, 2.5)
     assert uav3.target_known and uav3.distance_m == pytest.approx(75.0)
-    uav1 = graph.counters('/uav1/tactic_decision')
+    # UAV1 hears UAV2's relays of its own packets: duplicates, never accepted.
+    uav1 = graph.fresh_counters('/uav1/tactic_decision',
+                                lambda c: int(c.get('duplicate/target_packets', 0)) >= 1)
     assert 'accepted/target_packets' not in uav1
-    assert int(uav1['duplicate/target_packets']) >= 1
 
 
 BAD_PACKETS = {
@@ -401,7 +402,8 @@ def test_capacity_one_gate_latch_and_restart(graph, tmp_path, rulebase_file):
                                                CONTROLLER_STATE_QOS)
     state_pub.publish(state)
     graph.stop(nodes[1])
-    graph.start(1, scenario, rulebase_file)
+    # The restarted node waits (up to 10 s of wall time) for the controller's latched state.
+    graph.start(1, scenario, rulebase_file, relatch_wait_s=10.0)
     for t in (3.5, 4.0):
         out = graph.tick(t, closer, tgt)
         assert out[1].tactic == TacticDecision.ENCIRCLEMENT

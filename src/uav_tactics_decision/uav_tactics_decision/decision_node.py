@@ -222,7 +222,7 @@ PARAMETERS: dict[str, tuple[Any, str, Any]] = {
                   _int_range(-1, 255)),
     'stamp_future_tolerance_s': (1.0, 'A packet stamped later than now + this is rejected [s]',
                                  _float_range(0.0, 60.0)),
-    'relatch_wait_s': (1.0, 'Wall time to wait at start for the last state of the controller '
+    'relatch_wait_s': (2.0, 'Wall time to wait at start for the last state of the controller '
                        'before the first decision [s]', _float_range(0.0, 60.0)),
     'blend_time_s': (5.0, 'Blend time t_sm of the controller, to rebuild tactic_since when '
                      're-latching from a ControllerState [s]', _float_range(0.0, 60.0)),
