@@ -480,6 +480,10 @@ class SimWorld:
                              for f in self._dropouts]
         self._target_out = np.zeros((m, 6))
         self._target_visible = np.zeros(m, dtype=bool)
+        # Static targets need no update once every one has appeared.
+        self._targets_moving = bool(np.any(self._target_v != 0.0))
+        self._targets_settled_s = float(self._target_appear.max()) if m else 0.0
+        self._target_dropouts = any(f.target_ids for f in self._dropouts)
 
         self._true = np.zeros((n, 6))
         self._measured = np.zeros((n, 6))
@@ -583,10 +587,10 @@ class SimWorld:
         true[:, 2] = self._z
         true[:, 3:5] = self._state[:, 2:4]
         true[:, 5] = (self._z_d - self._z) / self.plant.altitude_tau_s
-        depth = self._history.shape[0]
-        self._history[self.k % depth] = true
         measured = self._measured
         if self._latencies:
+            depth = self._history.shape[0]
+            self._history[self.k % depth] = true
             delay = self._delay
             delay[:] = 0
             for j, f in enumerate(self._latencies):
@@ -610,21 +614,23 @@ class SimWorld:
             draw = self._noise_rng.standard_normal(self._noise_draw.shape, out=self._noise_draw)
             draw *= std
             measured += draw
-        visible = self._visible
-        visible[:] = True
-        for j, f in enumerate(self._dropouts):
-            if f.active(t_s):
-                visible &= ~self._drop_masks[j]
-        m = len(self._targets)
-        if m:
+        if self._dropouts:
+            visible = self._visible
+            visible[:] = True
+            for j, f in enumerate(self._dropouts):
+                if f.active(t_s):
+                    visible &= ~self._drop_masks[j]
+        if self._targets and (self._targets_moving or t_s <= self._targets_settled_s):
             since = t_s - self._target_appear
             self._target_visible[:] = since >= 0.0
+            elapsed = np.maximum(since, 0.0).reshape(-1, 1)
+            self._target_out[:, 0:2] = self._target_p0 + self._target_v * elapsed
+            self._target_out[:, 3:5] = self._target_v
+        if self._targets and self._target_dropouts:
+            self._target_visible[:] = self._target_appear <= t_s
             for j, f in enumerate(self._dropouts):
                 if f.active(t_s):
                     self._target_visible &= ~self._target_drop[j]
-            elapsed = np.maximum(since, 0.0).reshape(m, 1)
-            self._target_out[:, 0:2] = self._target_p0 + self._target_v * elapsed
-            self._target_out[:, 3:5] = self._target_v
 
     # ------------------------------------------------------------------ outputs
     def true_state(self) -> FloatArray:

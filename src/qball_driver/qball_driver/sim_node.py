@@ -542,7 +542,8 @@ class SimNode(Node):
         self.get_logger().info(
             f'sim: mission ended at t = {self._world.time_s():.3f} s after {wall_s:.3f} s of wall '
             f'time ({self._world.time_s() / max(wall_s, 1e-9):.2f}x real time), sim CPU '
-            f'{cpu_s:.3f} s ({1e3 * cpu_s / max(self._world.k, 1):.3f} ms per tick)')
+            f'{cpu_s:.3f} s ({1e3 * cpu_s / max(self._world.k, 1):.3f} ms per tick), '
+            f'{self._counters.get("republications")} re-publications')
 
     def _advance(self) -> None:
         """Integrate to the next tick, then publish it (or end the mission)."""
@@ -651,6 +652,7 @@ class SimNode(Node):
             return
         if now - self._last_pub_wall >= self._republish_ns * 0.9:
             self._publish_tick()
+            self._counters.count('republications')
             if now - self._wait_since_wall >= self._warn_ns:
                 self.get_logger().warning(
                     f'sim time frozen at {self._world.time_s():.3f} s: waiting for '
