@@ -52,13 +52,16 @@ def _fig_trajectories(run: RunData, path: Path) -> None:
     for j, s in run.targets.items():
         if len(s['t']):
             ax.plot(s['x'], s['y'], 'k--', linewidth=0.8)
-            ax.plot(s['x'][-1], s['y'][-1], 'k*', markersize=12, label=f'target {j}')
+            ax.plot(s['x'][-1], s['y'][-1], 'k*', markersize=8, label=f'target {j}', zorder=1)
     if not run.targets:
         for tgt in run.scenario.targets:
             ax.plot(*tgt.position_m, 'k*', markersize=12, label=f'target {tgt.target_id}')
     ax.set_xlabel('x [m]')
     ax.set_ylabel('y [m]')
-    ax.set_aspect('equal', adjustable='datalim')
+    xs = np.concatenate([s['x'] for s in run.odom.values()] or [np.zeros(1)])
+    ys = np.concatenate([s['y'] for s in run.odom.values()] or [np.zeros(1)])
+    if np.ptp(xs) < 4.0 * max(np.ptp(ys), 1e-9):  # equal scales unless the path is long and thin
+        ax.set_aspect('equal', adjustable='datalim')
     ax.grid(True, alpha=0.3)
     ax.legend(loc='best', fontsize=8)
     ax.set_title(f'Fig. 5: trajectories ({run.scenario.name}); o start, x switch')
@@ -183,8 +186,8 @@ def _fig_tactics(run: RunData, path: Path) -> None:
         ax.grid(True, alpha=0.3)
     axes[0, 0].legend(loc='upper left', fontsize=7, ncol=4)
     axes[-1, 0].set_xlabel('t [s]')
-    axes[0, 0].set_title('Executed tactic, wish, fuzzy output and controller mode '
-                         f'(modes: {", ".join(f"{k}={n}" for k, n in enumerate(MODE_NAMES))})',
+    axes[0, 0].set_title('Executed tactic, wish, fuzzy output, controller mode / 4\n'
+                         f'(modes: {", ".join(f"{k} {n}" for k, n in enumerate(MODE_NAMES))})',
                          fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
