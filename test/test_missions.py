@@ -101,6 +101,7 @@ def test_a_killed_controller_is_respawned_and_the_run_passes_outside_the_window(
     assert (run.states[1]['t'] > end).sum() > 10
 
 
+@needs_rulebase
 def test_paper_lab_hil_short_run_through_the_real_qball_driver(tmp_path: Path) -> None:
     m = mission(tmp_path, 'paper_lab', '--hil', '--duration', '25', lab=True, timeout_s=300)
     assert m['rc'] == 0, m['out'][-4000:]

@@ -353,8 +353,8 @@ def _hil_commands(root: Path, scenario: Scenario, lab: dict[str, Any],
         if k > len(scenario.targets):
             break
         tgt = scenario.target(k)
-        args += ['--target', f'{rb}:{tgt.position_m[0]},{tgt.position_m[1]},0.0:'
-                             f'{tgt.velocity_mps[0]},{tgt.velocity_mps[1]},0.0']
+        args += [f'--target={rb}:{tgt.position_m[0]},{tgt.position_m[1]},0.0:'
+                 f'{tgt.velocity_mps[0]},{tgt.velocity_mps[1]},0.0']
         if tgt.appear_s > 0.0:
             args += ['--untracked', str(rb)]
             events.append((tgt.appear_s, f'CTL track {rb}'.encode()))
@@ -374,8 +374,9 @@ def _hil_commands(root: Path, scenario: Scenario, lab: dict[str, Any],
             executable=_exe(root, 'qball_driver', 'fake_gumstix'),
             extra_args=('--uri', str(p['gumstix_uri']), '--role', role, '--rigid-body-id',
                         str(int(p['rigid_body_id'])), '--motive-pose-port', str(HIL_POSE_PORT),
-                        '--up-axis', up_axis, '--setpoint-frame', frame, '--initial',
-                        f'{start[0]},{start[1]},{scenario.altitude_m}'),
+                        '--up-axis', up_axis, '--setpoint-frame', frame,
+                        # '=': a negative first coordinate is not an option
+                        f'--initial={start[0]},{start[1]},{scenario.altitude_m}'),
             ros=False, group=f'uav{uid}'))
     return out, events
 
