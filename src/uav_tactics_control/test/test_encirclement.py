@@ -98,8 +98,8 @@ def test_daqp_osqp_agree_and_cost_is_full_objective(case: tuple) -> None:
         sol = mpc.solve(r0, rd0, w0, w_di, 0.15, 1.0, lag_err, lead_err, np.array(u_prev),
                         w_max, team)
         assert sol.qp.ok, sol.qp.status
-        assert np.all(np.abs(sol.plan[:, 0]) <= 0.5 + 1e-9)
-        assert np.all(np.abs(sol.plan[:, 1]) <= 0.25 + 1e-9)
+        assert np.all(np.abs(sol.plan[:, 0]) <= 0.5 + 1e-6)
+        assert np.all(np.abs(sol.plan[:, 1]) <= 0.25 + 1e-6)
         assert sol.cost >= 0.0
         assert sol.cost == pytest.approx(_direct_cost(mpc, case, sol.plan), rel=1e-6, abs=1e-6)
         results[solver] = sol

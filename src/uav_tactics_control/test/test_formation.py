@@ -74,9 +74,9 @@ def test_head_cost_and_constraints(solver: str) -> None:
     sol = mpc.solve(own, u_prev, ref, own, u_prev)
     assert sol.qp.ok
     plan = sol.plan_m
-    assert np.all(plan[:, 0] <= 2.5 + 1e-9) and np.all(plan[:, 1] <= 1.5 + 1e-9)
+    assert np.all(plan[:, 0] <= 2.5 + 1e-6) and np.all(plan[:, 1] <= 1.5 + 1e-6)
     steps = np.diff(np.vstack([u_prev, plan]), axis=0)
-    assert np.max(np.abs(steps)) <= 0.3 + 1e-9
+    assert np.max(np.abs(steps)) <= 0.3 + 1e-6
     assert sol.cost == pytest.approx(direct_cost(mpc, own, u_prev, ref, plan, []), rel=1e-6)
 
 

@@ -119,7 +119,8 @@ class ControlConfig:
     osqp_eps_abs, osqp_eps_rel : float
         OSQP tolerances.
     osqp_polish : bool
-        OSQP polishing.
+        OSQP polishing (off by default: osqp 1.1.3 prints to stdout on every polished solve
+        without an active set; eps 1e-7 unpolished agrees with DAQP to ~2e-6).
     osqp_max_iter : int
         OSQP iteration limit.
     force_solver_failure_ticks : tuple[int, ...]
@@ -159,10 +160,10 @@ class ControlConfig:
     rejoin_distance_m: float = 0.2
     speed_governor_gain_1ps: float = 4.0
     solver: str = 'daqp'
-    osqp_eps_abs: float = 1e-6
-    osqp_eps_rel: float = 1e-6
-    osqp_polish: bool = True
-    osqp_max_iter: int = 4000
+    osqp_eps_abs: float = 1e-7
+    osqp_eps_rel: float = 1e-7
+    osqp_polish: bool = False
+    osqp_max_iter: int = 10000
     force_solver_failure_ticks: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
@@ -402,7 +403,7 @@ class UavControlCore:
         self._hover_setpoint: tuple[float, float] | None = None
         self._mode: int | None = None
         self._u_form: FloatArray | None = None
-        self._form_plan: FloatArray | None = None
+        self._form_plan = None  # the last successful FormationSolution (its plan is lazy)
         self._form_plan_age = 0
         self._u_enc: FloatArray | None = None
         self._enc_plan: FloatArray | None = None
@@ -825,13 +826,13 @@ class UavControlCore:
         ok = sol.qp.ok and not forced
         if ok:
             self._u_form = sol.input_m
-            self._form_plan = sol.plan_m
+            self._form_plan = sol
             self._form_plan_age = 0
             return True, sol.qp.status, sol.qp.solve_time_us, sol.cost, sep_err
         status = 'forced_failure' if forced else sol.qp.status
         self._form_plan_age += 1
-        if self._form_plan is not None and self._form_plan_age < len(self._form_plan):
-            self._u_form = self._form_plan[self._form_plan_age].copy()
+        if self._form_plan is not None and self._form_plan_age < self.config.horizon_steps:
+            self._u_form = self._form_plan.plan_m[self._form_plan_age].copy()
         else:
             self._u_form = np.array(u_prev, dtype=float)
         return False, status, sol.qp.solve_time_us, NAN, sep_err

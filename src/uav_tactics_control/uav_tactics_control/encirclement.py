@@ -6,7 +6,6 @@ The LMPC acts on the feedback-linearised polar model (S-13, a double integrator 
 with hard input bounds and one slack per step for the soft constraints on r, r' and phi'.
 """
 
-from dataclasses import dataclass
 import math
 
 import numpy as np
@@ -146,7 +145,6 @@ def polar_acceleration(model: PlantModel, x: float, y: float, vx: float, vy: flo
     return r_dd, phi_dd
 
 
-@dataclass
 class EncirclementSolution:
     """
     Result of one encirclement LMPC step.
@@ -156,18 +154,21 @@ class EncirclementSolution:
     qp : QpResult
         Solver outcome.
     input_u : ndarray
-        (2,) first input (u1 [m/s^2], u2 [rad/s^2]).
+        (2,) first input (u1 [m/s^2], u2 [rad/s^2]) (u_prev when the solve failed).
     plan : ndarray
-        (M, 2) planned inputs.
+        (M, 2) planned inputs (u_prev repeated when the solve failed).
     cost : float
         Full objective J of S-14 incl. constants and slack penalties (NaN on failure).
 
     """
 
-    qp: QpResult
-    input_u: FloatArray
-    plan: FloatArray
-    cost: float
+    __slots__ = ('qp', 'input_u', 'plan', 'cost')
+
+    def __init__(self, qp: QpResult, plan: FloatArray, cost: float) -> None:
+        self.qp = qp
+        self.plan = plan
+        self.input_u = plan[0]
+        self.cost = cost
 
 
 class EncirclementMpc:
@@ -228,11 +229,12 @@ class EncirclementMpc:
         c_rd[:, 0::2] = vel
         c_psi[:, 1::2] = pos
         c_w[:, 1::2] = vel
-        # theta = [r0 - R_D, rd0, w0, w_Di, lag_err, lead_err, w_D, up1, up2, r0]
-        self._n_theta = 10
+        # theta = [r0 - R_D, rd0, w0, w_Di, lag_err, lead_err, w_D, up1, up2, r0, w_max, du1, du2]
+        nt = 13
+        self._n_theta = nt
         jd = np.arange(1, m + 1) * d
         cy = np.zeros((4 * m, n_u))
-        dy = np.zeros((4 * m, self._n_theta))
+        dy = np.zeros((4 * m, nt))
         cy[0::4] = c_r
         cy[1::4] = c_w
         cy[2::4] = c_psi
@@ -248,32 +250,56 @@ class EncirclementMpc:
         dy[3::4, 6] = jd
         dy[3::4, 2] = -jd
         diff = np.eye(n_u) - np.eye(n_u, k=-2)
-        e0 = np.zeros((n_u, self._n_theta))
+        e0 = np.zeros((n_u, nt))
         e0[0, 7] = 1.0
         e0[1, 8] = 1.0
         r_u = np.tile(np.asarray(r_u_diag, dtype=float), m)
         r_d = np.tile(np.asarray(r_delta_diag, dtype=float), m)
-        self._dy = dy
-        self._r_delta0 = np.asarray(r_delta_diag, dtype=float)
-        # Free responses for the constraints: r (M), r_dot (M), phi_dot (M).
-        free = np.zeros((3 * m, self._n_theta))
-        free[0:m, 9] = 1.0
-        free[0:m, 1] = jd
-        free[m:2 * m, 1] = 1.0
-        free[2 * m:3 * m, 2] = 1.0
+        # General rows: r upper, r lower, rd upper, rd lower, w upper, w lower (M each, with the
+        # step's slack), then the hard rate rows |u(j) - u(j-1)| <= du_max (u(-1) = u_prev): they
+        # bound the set-point step the FL makes at each MPC tick (S6), e.g. when N_e changes.
         a = np.zeros((6 * m + n_u, n))
         eye_m = np.eye(m)
         for block, (rows, sign) in enumerate(((c_r, -1.0), (c_r, 1.0), (c_rd, -1.0),
                                               (c_rd, 1.0), (c_w, -1.0), (c_w, 1.0))):
             a[block * m:(block + 1) * m, :n_u] = rows
             a[block * m:(block + 1) * m, n_u:] = sign * eye_m
-        # Hard rate rows |u(j) - u(j-1)| <= du_max (u(-1) = u_prev): they bound the set-point step
-        # the FL makes at each MPC tick (S6), e.g. when N_e changes and the optimum moves.
         a[6 * m:, :n_u] = diff
-        self._diff_row0 = n + 6 * m
+        n_rows = 6 * m + n_u
+        # Bounds of the general rows: const + G theta (free responses subtracted).
+        up_c = np.full(n_rows, np.inf)
+        lo_c = np.full(n_rows, -np.inf)
+        g_up = np.zeros((n_rows, nt))
+        g_lo = np.zeros((n_rows, nt))
+        up_c[0:m] = r_max_m
+        g_up[0:m, 9] = -1.0
+        g_up[0:m, 1] = -jd
+        lo_c[m:2 * m] = r_min_m
+        g_lo[m:2 * m, 9] = -1.0
+        g_lo[m:2 * m, 1] = -jd
+        up_c[2 * m:3 * m] = r_dot_max_mps
+        g_up[2 * m:3 * m, 1] = -1.0
+        lo_c[3 * m:4 * m] = -r_dot_max_mps
+        g_lo[3 * m:4 * m, 1] = -1.0
+        up_c[4 * m:5 * m] = 0.0
+        g_up[4 * m:5 * m, 10] = 1.0
+        g_up[4 * m:5 * m, 2] = -1.0
+        lo_c[5 * m:6 * m] = 0.0
+        g_lo[5 * m:6 * m, 10] = -1.0
+        g_lo[5 * m:6 * m, 2] = -1.0
+        up_c[6 * m:] = 0.0
+        lo_c[6 * m:] = 0.0
+        g_up[6 * m::2, 11] = 1.0
+        g_up[6 * m + 1::2, 12] = 1.0
+        g_lo[6 * m::2, 11] = -1.0
+        g_lo[6 * m + 1::2, 12] = -1.0
+        g_up[6 * m, 7] = g_lo[6 * m, 7] = 1.0
+        g_up[6 * m + 1, 8] = g_lo[6 * m + 1, 8] = 1.0
+        self._up_c = up_c
+        self._lo_c = lo_c
         self._qps: dict[bool, DenseQp] = {}
         self._maps: dict[bool, FloatArray] = {}
-        self._weights: dict[bool, FloatArray] = {}
+        self._r_delta0 = np.asarray(r_delta_diag, dtype=float)
         for team in (False, True):
             w = np.tile([alpha_r, beta, rho if team else 0.0, zeta if team else 0.0], m)
             hessian = np.zeros((n, n))
@@ -289,19 +315,15 @@ class EncirclementMpc:
             qp.upper[1:n_u:2] = u_max[1]
             qp.lower[n_u:n] = 0.0
             qp.upper[n_u:n] = np.inf
-            for block in range(6):
-                rows = slice(n + block * m, n + (block + 1) * m)
-                if block % 2 == 0:
-                    qp.lower[rows] = -np.inf
-                else:
-                    qp.upper[rows] = np.inf
             self._qps[team] = qp
-            # Stacked map from theta: [f_u (2M), y0 (4M), free (3M)].
-            self._maps[team] = np.vstack([f_map, dy, free])
-            self._weights[team] = w
-        self._theta = np.zeros(self._n_theta)
+            # One stacked map from theta: [f_u (2M), sqrt(W) y0 (4M), upper offsets, lower
+            # offsets (6M + 2M each)].
+            self._maps[team] = np.vstack([f_map, np.sqrt(w)[:, None] * dy, g_up, g_lo])
+        self._out = np.zeros(2 * m + 4 * m + 2 * n_rows)
+        self._theta = np.zeros(nt)
         self._n = n
         self._n_u = n_u
+        self._n_rows = n_rows
 
     def qp(self, team: bool) -> DenseQp:
         """Return the QP used without (False) or with (True) neighbours."""
@@ -342,48 +364,29 @@ class EncirclementMpc:
             First input, plan and the full cost.
 
         """
-        m = self.horizon
         n = self._n
         n_u = self._n_u
+        n_rows = self._n_rows
+        m4 = 4 * self.horizon
         theta = self._theta
-        theta[0] = r0 - radius_d_m
-        theta[1] = r_dot0
-        theta[2] = phi_dot0
-        theta[3] = phi_dot_di
-        theta[4] = gap_lag_err if team else 0.0
-        theta[5] = gap_lead_err if team else 0.0
-        theta[6] = phi_dot_d
-        theta[7] = u_prev[0]
-        theta[8] = u_prev[1]
-        theta[9] = r0
-        out = self._maps[team] @ theta
+        up1 = float(u_prev[0])
+        up2 = float(u_prev[1])
+        theta[:] = (r0 - radius_d_m, r_dot0, phi_dot0, phi_dot_di,
+                    gap_lag_err if team else 0.0, gap_lead_err if team else 0.0, phi_dot_d,
+                    up1, up2, r0, phi_dot_max, min(du_max[0], 1e6), min(du_max[1], 1e6))
+        out = np.dot(self._maps[team], theta, out=self._out)
         qp = self._qps[team]
         qp.f[:n_u] = out[0:n_u]
-        y0 = out[n_u:6 * m]
-        constant = float(np.dot(y0 * self._weights[team], y0)
-                         + np.dot(self._r_delta0 * u_prev, u_prev))
-        free = out[6 * m:9 * m]
-        lo = qp.lower
-        hi = qp.upper
-        np.subtract(self.r_max_m, free[0:m], out=hi[n:n + m])
-        np.subtract(self.r_min_m, free[0:m], out=lo[n + m:n + 2 * m])
-        np.subtract(self.r_dot_max_mps, free[m:2 * m], out=hi[n + 2 * m:n + 3 * m])
-        np.subtract(-self.r_dot_max_mps, free[m:2 * m], out=lo[n + 3 * m:n + 4 * m])
-        np.subtract(phi_dot_max, free[2 * m:3 * m], out=hi[n + 4 * m:n + 5 * m])
-        np.subtract(-phi_dot_max, free[2 * m:3 * m], out=lo[n + 5 * m:n + 6 * m])
-        row = self._diff_row0
-        lo[row:row + n_u:2] = -du_max[0]
-        lo[row + 1:row + n_u:2] = -du_max[1]
-        hi[row:row + n_u:2] = du_max[0]
-        hi[row + 1:row + n_u:2] = du_max[1]
-        lo[row] += u_prev[0]
-        lo[row + 1] += u_prev[1]
-        hi[row] += u_prev[0]
-        hi[row + 1] += u_prev[1]
+        y0w = out[n_u:n_u + m4]
+        constant = (float(np.dot(y0w, y0w)) + self._r_delta0[0] * up1 * up1
+                    + self._r_delta0[1] * up2 * up2)
+        row = n_u + m4
+        np.add(self._up_c, out[row:row + n_rows], out=qp.upper[n:])
+        np.add(self._lo_c, out[row + n_rows:], out=qp.lower[n:])
         result = qp.solve()
         if result.ok:
-            plan = result.z[:n_u].reshape(m, 2)
-            cost = max(result.objective + constant, 0.0)
-            return EncirclementSolution(result, plan[0].copy(), plan.copy(), cost)
-        return EncirclementSolution(result, np.asarray(u_prev, dtype=float).copy(),
-                                    np.tile(u_prev, (m, 1)), float('nan'))
+            cost = result.objective + constant
+            return EncirclementSolution(result, result.z[:n_u].reshape(-1, 2).copy(),
+                                        cost if cost > 0.0 else 0.0)
+        return EncirclementSolution(result, np.tile(np.asarray(u_prev, dtype=float),
+                                                    (self.horizon, 1)), math.nan)

@@ -8,7 +8,6 @@ UAV's predicted state plus the slot offset (follower) or the virtual leader's sl
 (chain head, clear point); the core builds ``x_ref`` (``UavControlCore._formation_step``).
 """
 
-from dataclasses import dataclass
 import math
 
 import numpy as np
@@ -59,7 +58,6 @@ def prediction_matrices(ad: FloatArray, bd: FloatArray, horizon: int
     return phi, gamma, gamma1
 
 
-@dataclass
 class FormationSolution:
     """
     Result of one formation LMPC step.
@@ -71,16 +69,33 @@ class FormationSolution:
     input_m : ndarray
         (2,) first set-point u(k) [m] (u_prev when the solve failed).
     plan_m : ndarray
-        (M, 2) planned set-points (valid when ``qp.ok``).
+        (M, 2) planned set-points (computed on first access; u_prev repeated when the solve
+        failed).
     cost : float
         The full objective J of S-4 with the slack penalty (NaN when the solve failed).
 
     """
 
-    qp: QpResult
-    input_m: FloatArray
-    plan_m: FloatArray
-    cost: float
+    __slots__ = ('qp', 'input_m', 'cost', '_du', '_u_prev', '_plan')
+
+    def __init__(self, qp: QpResult, du: FloatArray | None, u_prev_m: FloatArray,
+                 cost: float) -> None:
+        self.qp = qp
+        self.cost = cost
+        self._u_prev = np.array(u_prev_m, dtype=float)
+        self._du = du
+        self._plan: FloatArray | None = None
+        self.input_m = self._u_prev + du[0:2] if du is not None else self._u_prev.copy()
+
+    @property
+    def plan_m(self) -> FloatArray:
+        """Return the (M, 2) planned set-points [m]."""
+        if self._plan is None:
+            if self._du is None:
+                self._plan = np.tile(self._u_prev, (1, 1))
+            else:
+                self._plan = np.cumsum(self._du.reshape(-1, 2), axis=0) + self._u_prev
+        return self._plan
 
 
 class FormationMpc:
@@ -154,17 +169,18 @@ class FormationMpc:
             pos_rows[2 * step:2 * step + 2, 4 * step:4 * step + 2] = np.eye(2)
         speed_s = vel_rows @ s_mat  # (4M, 2M) projections of the forced velocities
         pos_s = pos_rows @ s_mat  # (2M, 2M) forced positions
-        # Stacked affine map from theta: [f_u (2M), e (4M), -tile(u_abs) (2M), speed free (4M),
-        # position free (2M)].
+        # Stacked affine map from theta: [f_u (2M), sqrt(Q) e (4M), offsets of the bounds of the
+        # box and speed rows (10M: -tile(u_abs), -speed free, -speed free), position free (2M)].
         i_abs = 6 + 4 * m
-        big = np.zeros((14 * m, self._n_theta))
+        big = np.zeros((18 * m, self._n_theta))
         big[0:n_u, 0:i_abs] = 2.0 * s_mat.T @ (q_bar[:, None] * e_map)
-        big[n_u:n_u + 4 * m, 0:i_abs] = e_map
+        big[n_u:6 * m, 0:i_abs] = np.sqrt(q_bar)[:, None] * e_map
         big[6 * m:8 * m, i_abs + 4:i_abs + 6] = -np.tile(np.eye(2), (m, 1))
-        big[8 * m:12 * m, i_abs:i_abs + 6] = vel_rows @ free_abs
-        big[12 * m:14 * m, i_abs:i_abs + 6] = pos_rows @ free_abs
+        big[8 * m:12 * m, i_abs:i_abs + 6] = -vel_rows @ free_abs
+        big[12 * m:16 * m, i_abs:i_abs + 6] = -vel_rows @ free_abs
+        big[16 * m:18 * m, i_abs:i_abs + 6] = pos_rows @ free_abs
         self._big = big
-        self._out = np.zeros(14 * m)
+        self._out = np.zeros(18 * m)
         self._theta = np.zeros(self._n_theta)
         # General constraints: box (2M), speed upper (4M), speed lower (4M), separation (K M).
         k_rows = max_separation_peers * m
@@ -188,8 +204,10 @@ class FormationMpc:
         self._a = a
         self._qp = DenseQp(hessian, a, solver, osqp_settings, matrix_mask=mask)
         (xlo, xhi), (ylo, yhi) = setpoint_box_xy
-        self._box_lo = np.tile([xlo, ylo], m)
-        self._box_hi = np.tile([xhi, yhi], m)
+        self._hi_const = np.concatenate([np.tile([xhi, yhi], m), np.full(4 * m, max_speed_mps),
+                                         np.full(4 * m, np.inf)])
+        self._lo_const = np.concatenate([np.tile([xlo, ylo], m), np.full(4 * m, -np.inf),
+                                         np.full(4 * m, -max_speed_mps)])
         self._lower_tri = lower_tri
         self._sep_active = 0
         qp = self._qp
@@ -250,26 +268,21 @@ class FormationMpc:
         out = np.dot(self._big, theta, out=self._out)
         qp = self._qp
         qp.f[:n_u] = out[0:n_u]
-        e = out[n_u:6 * m]
-        constant = float(np.dot(e * self._q_bar, e))
-        neg_u = out[6 * m:8 * m]
-        qp.lower[n:n + n_u] = self._box_lo + neg_u
-        qp.upper[n:n + n_u] = self._box_hi + neg_u
-        speed_free = out[8 * m:12 * m]
-        np.subtract(self.max_speed_mps, speed_free, out=qp.upper[n + n_u:n + 6 * m])
-        np.subtract(-self.max_speed_mps, speed_free, out=qp.lower[n + 6 * m:n + 10 * m])
-        count = 0 if not encirclers else min(len(encirclers), self.max_peers)
-        if count or self._sep_active:
-            self._set_separation(encirclers[:count] if count else [], out[12 * m:14 * m],
+        e_w = out[n_u:6 * m]
+        constant = float(np.dot(e_w, e_w))
+        offsets = out[6 * m:16 * m]
+        np.add(self._hi_const, offsets, out=qp.upper[n:n + 10 * m])
+        np.add(self._lo_const, offsets, out=qp.lower[n:n + 10 * m])
+        if encirclers or self._sep_active:
+            count = min(len(encirclers), self.max_peers) if encirclers else 0
+            self._set_separation(encirclers[:count] if count else [], out[16 * m:18 * m],
                                  own_state)
         result = qp.solve()
         if result.ok:
-            z = result.z
-            plan = (self._lower_tri @ z[:n_u] + np.tile(u_prev_m, m)).reshape(m, 2)
-            cost = max(result.objective + constant, 0.0)
-            return FormationSolution(result, plan[0].copy(), plan, cost)
-        return FormationSolution(result, np.array(u_prev_m, dtype=float),
-                                 np.tile(u_prev_m, (m, 1)), float('nan'))
+            cost = result.objective + constant
+            return FormationSolution(result, result.z[:n_u].copy(), u_prev_m,
+                                     cost if cost > 0.0 else 0.0)
+        return FormationSolution(result, None, u_prev_m, float('nan'))
 
     def _set_separation(self, encirclers: list[tuple[FloatArray, FloatArray]],
                         pos_free: FloatArray, own_state: FloatArray) -> None:

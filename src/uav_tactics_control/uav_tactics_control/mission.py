@@ -100,7 +100,9 @@ class FormationPath:
 
     def _segment(self, t_s: FloatArray | float) -> npt.NDArray[np.intp]:
         t0 = self._t0  # type: ignore[attr-defined]
-        return np.clip(np.searchsorted(t0, t_s, side='right') - 1, 0, len(t0) - 1)
+        # (np.clip on integer arrays is slow: it builds dtype limits on every call.)
+        i = np.searchsorted(t0, t_s, side='right') - 1
+        return np.minimum(np.maximum(i, 0), len(t0) - 1)
 
     def position(self, t_s: FloatArray | float) -> FloatArray:
         """

@@ -7,7 +7,6 @@ and ``lower[n:] <= A z <= upper[n:]``. The caller writes ``f``, ``lower`` and ``
 ``solve()``. An expected solver failure is returned as a status, never raised.
 """
 
-from dataclasses import dataclass
 import math
 import time
 
@@ -23,7 +22,6 @@ _DAQP_STATUS = {1: 'solved', 2: 'solved_soft', -1: 'infeasible', -2: 'cycling', 
                 -4: 'iteration_limit', -5: 'nonconvex', -6: 'initial_overdetermined'}
 
 
-@dataclass
 class QpResult:
     """
     Outcome of one solve.
@@ -39,18 +37,25 @@ class QpResult:
     objective : float
         0.5 z'Hz + f'z at the solution (NaN when not ok).
     solve_time_us : float
-        Wall time of the solver call [us].
+        Wall time of the solver call (update and solve) [us].
     solver_time_us : float
         The solver's own reported solve time [us] (NaN if it reports none).
 
     """
 
-    ok: bool
-    status: str
-    z: FloatArray
-    objective: float
-    solve_time_us: float
-    solver_time_us: float
+    __slots__ = ('ok', 'status', 'z', 'objective', 'solve_time_us', 'solver_time_us')
+
+    def __init__(self, ok: bool, status: str, z: FloatArray, objective: float,
+                 solve_time_us: float, solver_time_us: float) -> None:
+        self.ok = ok
+        self.status = status
+        self.z = z
+        self.objective = objective
+        self.solve_time_us = solve_time_us
+        self.solver_time_us = solver_time_us
+
+    def __repr__(self) -> str:
+        return f'QpResult(ok={self.ok}, status={self.status!r}, objective={self.objective})'
 
 
 class DenseQp:
@@ -103,7 +108,7 @@ class DenseQp:
                 raise ValueError(f'DAQP setup failed with exit flag {flag}')
         else:
             import osqp
-            self._osqp_mod = osqp
+            self._osqp_solved = osqp.SolverStatus.OSQP_SOLVED
             mask = (a != 0.0) if matrix_mask is None else np.asarray(matrix_mask, dtype=bool)
             full_mask = np.vstack([np.eye(n, dtype=bool), mask])
             pattern = sp.csc_matrix(full_mask.astype(float))
@@ -114,8 +119,8 @@ class DenseQp:
             pattern.data = a_full[self._rows, self._cols].copy()
             self._a_pattern = pattern
             p_upper = sp.triu(sp.csc_matrix(h), format='csc')
-            settings = {'verbose': False, 'eps_abs': 1e-6, 'eps_rel': 1e-6, 'polishing': True,
-                        'warm_starting': True, 'max_iter': 4000}
+            settings = {'verbose': False, 'eps_abs': 1e-7, 'eps_rel': 1e-7, 'polishing': False,
+                        'warm_starting': True, 'max_iter': 10000}
             settings.update(osqp_settings or {})
             self._osqp = osqp.OSQP()
             self._osqp.setup(p_upper, self.f, pattern, self.lower, self.upper, **settings)
@@ -159,16 +164,16 @@ class DenseQp:
             self._daqp.update(f=self.f, bupper=self.upper, blower=self.lower)
             z, fval, flag, info = self._daqp.solve()
             elapsed = time.perf_counter() - t0
-            ok = flag > 0 and math.isfinite(fval) and bool(np.all(np.isfinite(z)))
-            status = _DAQP_STATUS.get(int(flag), f'exitflag_{int(flag)}')
-            return QpResult(ok, status, z, float(fval) if ok else float('nan'),
-                            elapsed * 1e6, float(info['solve_time']) * 1e6)
+            # fval is computed from z: a NaN/inf anywhere in z makes it non-finite too.
+            ok = flag > 0 and math.isfinite(fval)
+            status = _DAQP_STATUS.get(flag) or f'exitflag_{int(flag)}'
+            return QpResult(ok, status, z, fval if ok else math.nan, elapsed * 1e6,
+                            info['solve_time'] * 1e6)
         self._osqp.update(q=self.f, l=self.lower, u=self.upper)
         res = self._osqp.solve(raise_error=False)
         elapsed = time.perf_counter() - t0
         info = res.info
-        ok = (info.status_val == self._osqp_mod.SolverStatus.OSQP_SOLVED
-              and bool(np.all(np.isfinite(res.x))))
+        ok = (info.status_val == self._osqp_solved and math.isfinite(res.x.sum()))
         return QpResult(ok, str(info.status), res.x,
                         float(info.obj_val) if ok else float('nan'),
                         elapsed * 1e6, float(info.solve_time) * 1e6)
