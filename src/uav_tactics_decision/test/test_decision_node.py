@@ -413,8 +413,8 @@ def test_capacity_one_gate_latch_and_restart(graph, tmp_path, rulebase_file):
     assert restarted and all(m.tactic == TacticDecision.ENCIRCLEMENT for m in restarted)
 
 
-def test_restart_without_an_encircling_controller_starts_in_formation(graph, tmp_path,
-                                                                      rulebase_file):
+def test_restart_in_formation_then_switch_then_respawn_overlapping(
+        graph, tmp_path, rulebase_file):
     # The control case of the re-latch: a controller in formation does not latch anything.
     scenario = _scenario(tmp_path, {1: (17.0, 2.0)}, (20.0, 2.0))
     state = ControllerState(uav_id=1, mode=ControllerState.MODE_FORMATION, blend=0.0)
@@ -433,9 +433,19 @@ def test_restart_without_an_encircling_controller_starts_in_formation(graph, tmp
         assert first.tactic == TacticDecision.FORMATION and t < 5.0
     # Alone, inside the gate and wishing, it switches at the next tick (its previous decision
     # ranks it first).
-    second = graph.tick(t + 0.5, {1: (17.0, 2.0)}, {1: (20.0, 2.0)})[1]
+    t += 0.5
+    second = graph.tick(t, {1: (17.0, 2.0)}, {1: (20.0, 2.0)})[1]
     assert second.wish and second.tactic == TacticDecision.ENCIRCLEMENT
-    assert second.tactic_since == _stamp(t + 0.5)
+    assert second.tactic_since == _stamp(t)
+    # A respawned node that starts while the old one still publishes re-latches from the old
+    # one's last TacticDecision (transient local), here against a controller state that says
+    # FORMATION (its switch is one MPC tick behind).
+    old = graph.nodes[-1]
+    new = graph.start(1, scenario, rulebase_file, relatch_wait_s=10.0)
+    assert graph.spin_until(lambda: new._previous_own is not None)
+    graph.stop(old)
+    third = graph.tick(t + 0.5, {1: (17.0, 2.0)}, {1: (20.0, 2.0)})[1]
+    assert third.tactic == TacticDecision.ENCIRCLEMENT and third.tactic_since == _stamp(t)
 
 
 def test_receive_fault_drops_every_packet_with_probability_one(graph, tmp_path, rulebase_file):

@@ -426,6 +426,11 @@ class TacticDecisionNode(Node):
         if not all(math.isfinite(v) for v in pos):
             self._reject('odom', 'non_finite')
             return
+        if self._own_stamp_ns is not None and stamp_ns < self._own_stamp_ns:
+            # Older than the newest (a late re-publication): never answer a tick twice or go
+            # back in time. A sim that restarts its clock needs restarted nodes (the launcher).
+            self._counters.count('out_of_order/odom')
+            return
         self._counters.accept('odom')
         new = self._own_stamp_ns is None or stamp_ns != self._own_stamp_ns
         self._own_stamp_ns = stamp_ns
@@ -535,7 +540,9 @@ class TacticDecisionNode(Node):
         """Sense the targets within the sensing radius; send the packets that are due."""
         for spec in self._cfg.targets:
             sample = self._targets.get(spec.target_id)
-            sensed = (sample is not None and sample.stamp_ns <= stamp_ns
+            # In lockstep a target sample of a later tick than this UAV's is not used yet.
+            sensed = (sample is not None
+                      and (sample.stamp_ns <= stamp_ns or not self._lockstep)
                       and self._mission_s(sample.stamp_ns) >= spec.appear_s
                       and horizontal_distance_m(sample.position_m, own)
                       < self._cfg.sensing_radius_m)
