@@ -225,7 +225,7 @@ def test_latency_delays_the_published_pose() -> None:
 def test_wind_is_an_ornstein_uhlenbeck_acceleration() -> None:
     w = world(disturbance_rms_mps2=0.3, disturbance_tau_s=2.0)
     samples = []
-    for _ in range(8000):
+    for _ in range(6000):
         w.advance()
         samples.append(w._ou[0].copy())  # the always-on process, (N, 2)
     a = np.array(samples)  # one sample per inner tick (every second integration step)

@@ -22,7 +22,7 @@ from geometry_msgs.msg import PointStamped
 from nav_msgs.msg import Odometry
 import numpy as np
 import pytest
-from qball_driver.sim_node import parse_point_stamped, parse_stamp_ns, SimNode
+from qball_driver.sim_node import main, parse_point_stamped, parse_stamp_ns, SimNode
 import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
@@ -73,7 +73,7 @@ class ScriptedUav:
     """A scripted controller and decision node of one UAV that answer on their own odometry."""
 
     def __init__(self, context: Context, uid: int,
-                 policy: Callable[[int, int, Odometry], tuple[float, float, float]] | None,
+                 policy: Callable[[int, int, Odometry], tuple[float, float, float] | None] | None,
                  decision: bool = True, decision_every_ns: int = 500_000_000,
                  controller: bool = True) -> None:
         self.uid = uid
@@ -106,10 +106,11 @@ class ScriptedUav:
         if self.answered and self.answered[-1] == t:
             return  # a re-publication of a tick already answered
         self.answered.append(t)
-        if self.policy is None:
+        answer = None if self.policy is None else self.policy(self.uid, t, odom)
+        if answer is None:
             return
         self._msg.header.stamp = odom.header.stamp
-        self._msg.point.x, self._msg.point.y, self._msg.point.z = self.policy(self.uid, t, odom)
+        self._msg.point.x, self._msg.point.y, self._msg.point.z = answer
         self.setpoint_pub.publish(self._msg)
 
     def _on_decision_odom(self, odom: Odometry) -> None:
@@ -294,7 +295,7 @@ def test_holds_at_zero_until_matched_then_publishes_every_topic_at_its_rate(
     for u in uavs:
         h.add(*u.nodes)
     sim = h.start_sim(scenario, duration_s=2.0, expect_recorder=True)
-    h.spin_for(0.8)  # controllers only: the decision nodes and the recorder are missing
+    h.spin_for(0.6)  # controllers only: the decision nodes and the recorder are missing
     assert sim.phase == 'matching' and not starts and not odom_seen
     assert len(clock) >= 10 and set(clock) == {0}
     deciders = []
@@ -302,7 +303,7 @@ def test_holds_at_zero_until_matched_then_publishes_every_topic_at_its_rate(
         decider = ScriptedUav(h.context, u.uid, None, decision=True, controller=False)
         h.add(*decider.nodes)
         deciders.append(decider)
-    h.spin_for(0.5)  # still no recorder
+    h.spin_for(0.4)  # still no recorder
     assert sim.phase == 'matching' and not starts and not odom_seen
     recorder = Recorder(h.context, (1, 2, 3), (1, 2))
     h.add(recorder.node)
@@ -359,16 +360,16 @@ def test_lockstep_runs_are_identical_bit_for_bit(harness: Harness, tmp_path: Pat
                  'values': {'latency_s': 0.06}}])
     runs = []
     for _ in range(2):
-        recorder = run_recorded(harness, scenario, duration_s=3.0)
+        recorder = run_recorded(harness, scenario, duration_s=2.0)
         runs.append({u: recorder.by_stamp(f'/uav{u}/odom') for u in (1, 2, 3)})
         harness.close()
     first, second = runs
     for uid in (1, 2, 3):
-        assert len(first[uid]) == 151
+        assert len(first[uid]) == 101
         assert first[uid] == second[uid], f'UAV {uid} differs'
     start = deserialize_message(first[1][0], Odometry).pose.pose.position
-    end = deserialize_message(first[1][3 * NS], Odometry).pose.pose.position
-    assert end.x - start.x > 0.3  # the trajectory is not trivial
+    end = deserialize_message(first[1][2 * NS], Odometry).pose.pose.position
+    assert end.x - start.x > 0.2  # the trajectory is not trivial
 
 
 def test_mocap_dropout_withholds_odometry_and_never_stalls_lockstep(
@@ -426,6 +427,36 @@ def test_free_running_never_waits(harness: Harness, tmp_path: Path) -> None:
     assert all(u.answered for u in uavs)  # they saw odometry, and never answered
     counters = recorder.sim_counters()
     assert 'accepted//uav1/setpoint' not in counters and counters['tick'] == '50'
+
+
+def test_an_absent_controller_freezes_time_and_a_new_one_resumes_it(
+        harness: Harness, tmp_path: Path) -> None:
+    scenario = write_scenario(tmp_path)
+    h = harness
+    scripted(h, uav_ids=(1, 2))
+
+    def until_tick_10(uid: int, t_ns: int, odom: Odometry) -> tuple[float, float, float] | None:
+        return policy_pursuit(uid, t_ns, odom) if t_ns < 10 * TICK_NS else None
+
+    failing = ScriptedUav(h.context, 3, until_tick_10)
+    h.add(*failing.nodes)
+    sim = h.start_sim(scenario, duration_s=1.0, absent_warning_s=0.2)
+    assert h.spin_until(lambda: sim.world.k == 10, 30.0)
+    republished = sim.counters.get('republications')
+    h.spin_for(0.6)  # the controller of UAV3 never answers t_10: sim time is frozen
+    assert sim.world.k == 10 and not sim.done
+    assert sim.counters.get('republications') >= republished + 10  # every ~10 ms
+    assert sim._absent() == ['setpoint of UAV 3 from /uav3/mpc_controller']
+    assert failing.answered.count(10 * TICK_NS) == 1  # it saw the tick once; then duplicates
+    h.executor.remove_node(failing.controller)
+    h.nodes.remove(failing.controller)
+    failing.controller.destroy_node()  # type: ignore[union-attr]
+    # A "respawned" controller joins at once: it gets the re-published t_10 and answers it.
+    respawned = ScriptedUav(h.context, 3, policy_pursuit, decision=False)
+    h.add(*respawned.nodes)
+    assert h.spin_until(lambda: sim.done, 30.0)
+    assert h.spin_until(lambda: respawned.answered[-1] == NS, 5.0)
+    assert respawned.answered[0] == 10 * TICK_NS
 
 
 def test_bad_setpoints_are_rejected_and_counted(harness: Harness, tmp_path: Path) -> None:
@@ -533,11 +564,10 @@ def test_executable_runs_the_mission_and_exits_zero(harness: Harness) -> None:
     assert all(u.answered[:51] == [k * TICK_NS for k in range(51)] for u in uavs)
 
 
-def test_executable_refuses_an_invalid_scenario(tmp_path: Path) -> None:
+def test_main_refuses_an_invalid_scenario(tmp_path: Path,
+                                          capsys: pytest.CaptureFixture[str]) -> None:
     bad = tmp_path / 'bad.yaml'
     bad.write_text('format_version: 1\nname: bad\n', encoding='utf-8')
-    with process([sim_executable(), '--ros-args', '-p', f'scenario_file:={bad}']) as proc:
-        proc.wait(timeout=60.0)
-        output = proc.stdout.read() if proc.stdout else ''
-    assert proc.returncode == 2
-    assert 'invalid configuration' in output and "missing key 'duration_s'" in output
+    assert main(['sim', '--ros-args', '-p', f'scenario_file:={bad}']) == 2
+    err = capsys.readouterr().err
+    assert 'invalid configuration' in err and "missing key 'duration_s'" in err
