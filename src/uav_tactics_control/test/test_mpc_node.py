@@ -347,11 +347,25 @@ def test_mission_modes_peers_restart_and_stale_odometry(graph: Graph) -> None:
     assert all(len(v) == 1 for v in s.setpoints.values())
 
     # Kill the controller mid-encirclement and start a new one: it resumes without a jump.
+    # Its decision node's latched TacticDecision reaches it late (slow discovery, as between
+    # processes): it must wait for it rather than start in FORMATION.
     graph.kill_controller()
     n_states = len(s.states)
+    s.destroy_publisher(s.tactic_pubs[UAV])
     graph.overrides = {}
     graph.start_controller()
-    graph.step()  # waits (re-publishing the tick) until the new controller answers
+    s.integrate()
+    s.publish_tick()
+    t_ns = s.t_ns
+    assert graph.spin_until(lambda: s.odom_pubs[UAV].get_subscription_count() >= 1)
+    assert not graph.spin_until(lambda: t_ns in s.setpoints, timeout_s=0.3), \
+        'answered before the tactic of its decision node arrived'
+    s.tactic_pubs[UAV] = s.create_publisher(TacticDecision, f'/uav{UAV}/tactic', TACTIC_QOS)
+    last_decision = s.k - s.k % MPC_EVERY
+    s.k, k = last_decision, s.k  # the latched decision of the last decision tick
+    s.tactic_pubs[UAV].publish(s.tactic(UAV))
+    s.k = k
+    assert graph.spin_until(lambda: t_ns in s.setpoints), 'the new controller did not answer'
     graph.run_until(5.0)
     assert graph.spin_until(lambda: len(s.states) > n_states + 2, republish=False)
     resumed = [m.mode for m in s.states[n_states:]]

@@ -243,7 +243,6 @@ class MpcControllerNode(Node):
         # 36-double covariances per message, ~15x the cost of the fields the controller reads.
         self._odom_sub = self.create_subscription(Odometry, 'odom', self._on_odom, ODOM_QOS,
                                                   raw=True)
-        self._own_tactic_topic = self.resolve_topic_name('tactic')
         self._tactic_subs = [self.create_subscription(
             TacticDecision, 'tactic', lambda m: self._on_tactic(m, self._uav_id), TACTIC_QOS)]
         for peer in self._peer_ids:
@@ -311,9 +310,10 @@ class MpcControllerNode(Node):
             ('max_solver_failures', 8, 'Consecutive failed MPC ticks before MODE_FAILSAFE '
              '(REASON_SOLVER_FAILED, hold); fewer are a transient failure [MPC ticks]', 1,
              100000, ''),
-            ('start_wait_s', 2.0, 'Wait this long (wall time) for /mission/start before '
-             'answering ticks in MODE_HOVER, so that a restarted controller resumes without a '
-             'hover [s]', 0.0, 60.0, ''),
+            ('start_wait_s', 2.0, 'Wait at most this long (wall time) for the latched '
+             '/mission/start and, when started after the mission start (a restart), for the '
+             'latched TacticDecision of the own decision node before answering ticks, so that a '
+             'restarted controller resumes its mode [s]', 0.0, 60.0, ''),
             ('force_solver_failure', 0, 'Test hook: treat this many MPC ticks as failed solves '
              '[MPC ticks]', 0, 1000000, ''),
             ('force_solver_failure_from', 0, 'Test hook: index of the first forced failure among '
@@ -528,9 +528,11 @@ class MpcControllerNode(Node):
         if not self._start_waited and not self._estop and self._core.last_output is None:
             if start_ns is None:
                 return  # wait for the latched /mission/start (a restarted controller resumes)
-            if (tick_ns > start_ns and self._uav_id not in self._tactics
-                    and self.count_publishers(self._own_tactic_topic) > 0):
-                return  # restarted mid-mission: wait for the decision node's latched tactic
+            if tick_ns > start_ns and self._uav_id not in self._tactics:
+                # Started after the mission start (a restart): wait for the decision node's
+                # latched tactic, so that the controller resumes its mode (discovery of that
+                # publisher takes a fraction of a second; at most start_wait_s).
+                return
         self._answered_ns = tick_ns
         age_ns = tick_ns - own.stamp_ns
         age_s = 1e-9 * max(age_ns, 0)
