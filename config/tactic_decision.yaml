@@ -21,7 +21,9 @@
     velocity_window_s: 1.0               # [s] least-squares window of a sensed target's velocity
     # Receive-path fault of target packets (issue 7; off by default): each received copy is dropped with
     # fault_packet_loss_probability, the rest are handed on fault_packet_delay_s later (ROS time), during
-    # mission time [fault_start_s, fault_start_s + fault_duration_s) (duration 0: until the end).
+    # mission time [fault_start_s, fault_start_s + fault_duration_s) (duration 0: until the end). When both
+    # are 0, the scenario's first `packet_loss` fault for this UAV applies instead (values: loss_probability,
+    # delay_s, seed; its start_s and duration_s).
     fault_packet_loss_probability: 0.0
     fault_packet_delay_s: 0.0            # [s]
     fault_seed: 0

@@ -59,8 +59,11 @@ def rulebase_file(tmp_path: Path) -> Path:
 
 
 def _scenario(tmp_path: Path, uavs: dict[int, tuple[float, float]],
-              target_m: tuple[float, float], max_encirclers: int = 1) -> Path:
+              target_m: tuple[float, float], max_encirclers: int = 1,
+              faults: list | None = None) -> Path:
     data = yaml.safe_load(PAPER_SIM.read_text())
+    if faults:
+        data['faults'] = faults
     data['uavs'] = [{'id': i, 'initial_m': list(p), 'slot_m': [0.0, -1.7 * (i - 1)]}
                     for i, p in uavs.items()]
     data['targets'] = [{'id': 1, 'position_m': list(target_m), 'threat': 0.2,
@@ -471,6 +474,27 @@ def test_scenario_values_and_parameter_precedence(graph, tmp_path, rulebase_file
     assert dict(cfg.sources)['communication_radius_m'] == 'parameter'
     assert dict(cfg.sources)['sensing_radius_m'] == 'scenario'
     assert copy.copy(node.boot_id) > 1_600_000_000 * NS  # system time [ns], not the ROS clock
+    assert not cfg.fault.enabled
+
+
+def test_packet_fault_from_the_scenario_unless_the_parameters_set_one(
+        graph, tmp_path, rulebase_file):
+    fault = {'kind': 'packet_loss', 'start_s': 30.0, 'duration_s': 20.0, 'uav_ids': [2],
+             'values': {'loss_probability': 0.3, 'delay_s': 0.2}}
+    scenario = _scenario(tmp_path, {1: (0.0, 0.0), 2: (0.0, 0.0)}, (20.0, 2.0), faults=[fault])
+    uav2 = graph.start(2, scenario, rulebase_file, fault_seed=5).settings.fault
+    assert (uav2.loss_probability, uav2.delay_s, uav2.start_s, uav2.duration_s, uav2.seed) == (
+        0.3, 0.2, 30.0, 20.0, 7)
+    assert not graph.start(1, scenario, rulebase_file).settings.fault.enabled  # not UAV1's
+    stop(graph)
+    own = graph.start(2, scenario, rulebase_file, fault_packet_delay_s=0.5).settings.fault
+    assert (own.loss_probability, own.delay_s, own.start_s) == (0.0, 0.5, 0.0)
+
+
+def stop(graph: Graph) -> None:
+    """Stop every decision node of the graph."""
+    for node in list(graph.nodes):
+        graph.stop(node)
 
 
 def test_free_running_timer_and_bad_odometry(graph, tmp_path, rulebase_file):

@@ -12,8 +12,11 @@ Parameter precedence (documented in ``config/tactic_decision.yaml`` too): the ra
 packet period, hop limit and rule base come from the scenario file's ``decision`` section (or
 the loader's defaults when the scenario omits a key), unless the ROS parameter of the same name is
 *set*, i.e. given a value > 0 (``hop_limit``: >= 0; ``rulebase_file``: non-empty), which then
-wins. The target table (threat, importance, max_encirclers) and the timing (inner-loop rate,
-decision period) always come from the scenario.
+wins. The receive-path packet fault comes from the ``fault_packet_*`` parameters when either is
+> 0, else from the scenario's first ``packet_loss`` fault that applies to this UAV (values
+``loss_probability``, ``delay_s``, ``seed``; its ``start_s`` and ``duration_s``). The target table
+(threat, importance, max_encirclers) and the timing (inner-loop rate, decision period) always come
+from the scenario.
 
 Lockstep (GRAPH.md): a decision tick t_k is answered when this UAV's own odometry stamped t_k
 arrives (t_k a multiple of ``timing.decision_dt_s``), exactly once, stamped t_k; the capacity rule
@@ -119,6 +122,27 @@ def _resolve_rulebase(name: str, scenario_file: str) -> str:
     return str(candidate)  # let the loader name the missing file
 
 
+def _scenario_packet_fault(scenario: Scenario, uav_id: int, seed: int) -> ReceiveFaultConfig:
+    """
+    Return the receive fault of the scenario's first ``packet_loss`` fault for this UAV.
+
+    Keys of the fault's ``values``: ``loss_probability`` [-] and ``delay_s`` [s] (both optional,
+    default 0) and ``seed`` (default: the ``fault_seed`` parameter plus the UAV id); ``uav_ids``
+    empty means every UAV. No such fault: no fault.
+    """
+    for f in scenario.faults:
+        if f.kind == 'packet_loss' and (not f.uav_ids or uav_id in f.uav_ids):
+            try:
+                return ReceiveFaultConfig(
+                    loss_probability=float(f.value('loss_probability', 0.0)),
+                    delay_s=float(f.value('delay_s', 0.0)),
+                    seed=int(f.value('seed', seed + uav_id)), start_s=f.start_s,
+                    duration_s=f.duration_s)
+            except (TypeError, ValueError) as exc:
+                raise ScenarioError(f'{scenario.source}: fault packet_loss: {exc}') from None
+    return ReceiveFaultConfig(seed=seed)
+
+
 def resolve_settings(params: dict[str, Any], scenario: Scenario) -> DecisionNodeSettings:
     """
     Combine the node's parameters with the scenario (parameters win when set).
@@ -162,6 +186,10 @@ def resolve_settings(params: dict[str, Any], scenario: Scenario) -> DecisionNode
         loss_probability=float(params['fault_packet_loss_probability']),
         delay_s=float(params['fault_packet_delay_s']), seed=int(params['fault_seed']),
         start_s=float(params['fault_start_s']), duration_s=float(params['fault_duration_s']))
+    if not fault.enabled:
+        fault = _scenario_packet_fault(scenario, uav_id, fault.seed)
+    sources.append(('fault', 'parameter' if params['fault_packet_loss_probability']
+                    or params['fault_packet_delay_s'] else 'scenario'))
     return DecisionNodeSettings(
         uav_id=uav_id, uav_ids=scenario.uav_ids, targets=scenario.targets,
         rulebase_path=_resolve_rulebase(rulebase, scenario.source),
