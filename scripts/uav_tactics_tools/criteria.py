@@ -288,6 +288,9 @@ def _c_s6(c: Criterion, run: RunData) -> list[CriterionResult]:
         k = np.searchsorted(t, t + window - EPS)
         ok = k < len(t)
         a, b = np.flatnonzero(ok), k[ok]
+        # only pairs about one window apart: no comparison across a gap (an excluded window)
+        near = t[b] - t[a] <= 1.5 * window + EPS
+        a, b = a[near], b[near]
         if len(a):
             worst.append(float(np.max(np.hypot(s['x'][b] - s['x'][a], s['y'][b] - s['y'][a]))))
     return [_result(c.criterion_id, c.description, _max(worst), '<=',
