@@ -32,7 +32,8 @@ def criteria_table(results: list[CriterionResult]) -> str:
     lines = ['| id | criterion | value | bound | unit | result |',
              '|---|---|---|---|---|---|']
     for r in results:
-        lines.append(f'| {r.criterion_id} | {r.description} | {_fmt(r.value)} | '
+        desc = r.description.replace('|', '\\|')  # a |x| in a description is not a cell
+        lines.append(f'| {r.criterion_id} | {desc} | {_fmt(r.value)} | '
                      f'{r.op} {_fmt(r.bound)} | {r.unit} | {"pass" if r.passed else "FAIL"} |')
     return '\n'.join(lines)
 
