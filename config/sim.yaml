@@ -12,7 +12,9 @@
     models_file: ''                # empty: the repository's config/models.yaml
     use_scenario_faults: true      # apply the scenario's faults, measurement noise and disturbance
     faults: ''                     # extra faults, a YAML list in the scenario's fault schema
-    republish_period_s: 0.01       # re-publication while waiting, and /clock = 0 before the start [s]
+    republish_period_s: 0.01       # re-publication while waiting (at least), /clock = 0 before the start [s]
+    republish_max_s: 0.25          # re-publication period while waiting, at most [s]; adapts in between
     absent_warning_s: 2.0          # waiting this long (wall) names the absent nodes in a warning [s]
     stale_setpoint_s: 0.5          # free running: older setpoints are rejected [s, sim time]
+    end_linger_s: 0.2              # stay up after the mission, re-sending the last tick once [s, wall]
     start_ack_timeout_s: 1.0       # wait for /mission/start to be acknowledged [s, wall]

@@ -13,21 +13,29 @@ Lockstep (``lockstep: true``, the default; docs/helpers/GRAPH.md): sim time hold
 node is matched; then ``/mission/start`` is published (stamp 0) and acknowledged, and tick 0
 starts. For each tick t_k the sim publishes the odometry stamped t_k, then ``/clock`` = t_k,
 and waits for a setpoint stamped exactly t_k from every controller and, on decision ticks, a
-TacticDecision stamped exactly t_k from every decision node, re-publishing odometry and clock
-every ``republish_period_s`` of wall time while it waits; then it integrates to t_{k+1} with
-those setpoints held. Dropout rule: a UAV whose mocap is dropped out at t_k gets no odometry
-at t_k, so neither its controller nor its decision node can answer t_k; the sim does not wait
-for either and applies that controller's newest valid setpoint with any stamp <= t_k (or the
-one it held before, if none came). Free-running (``lockstep: false``): a steady timer advances
-``speed`` x real time, never waiting, with the newest valid setpoint of every UAV.
+TacticDecision stamped exactly t_k from every decision node; then it integrates to t_{k+1}
+with those setpoints held. While it waits it re-publishes the clock and the odometry of the
+UAVs whose answers are missing (the targets too when a decision is missing), after
+``republish_period_s`` (10 ms) of wall time, or, on a graph whose ticks take longer, after 1.5
+times the slowest of the last 50 ticks (at most ``republish_max_s``): re-publishing a tick that
+is merely slow only loads every subscriber with duplicates.
+
+Dropout rule: a UAV whose mocap is dropped out at t_k gets no odometry at t_k, so neither its
+controller nor its decision node can answer t_k; the sim does not wait for either and applies
+that controller's newest valid setpoint with any stamp <= t_k (or the one it held before, if
+none came). When every UAV is dropped out, nothing paces the sim: it then advances one tick per
+tick period of wall time (real time). Free-running (``lockstep: false``): ``speed`` x real
+time on the steady clock, never waiting, with the newest valid setpoint of every UAV.
 
 A UAV with no setpoint yet holds its initial position. At the last tick of the mission
-(``duration_s``) the sim publishes that tick's odometry and clock, its counters, and exits 0.
+(``duration_s``) the sim publishes that tick's odometry and clock and its counters, re-sends the
+last tick once within ``end_linger_s``, and exits 0.
 Hot path: messages are serialized once into templates and only their changing fields are
 packed per tick; setpoints and tactics are read from their CDR bytes (falling back to full
 deserialization for anything unexpected).
 """
 
+import collections
 from collections.abc import Callable
 import math
 import struct
@@ -205,9 +213,14 @@ class SimNode(Node):
         self._expect_recorder = bool(p('expect_recorder'))
         self._recorder_name = p('recorder_node_name')
         self._republish_ns = int(p('republish_period_s') * _NS)
+        self._republish_max_ns = max(int(p('republish_max_s') * _NS), self._republish_ns)
+        self._republish_after_ns = self._republish_ns
+        self._tick_walls: collections.deque[int] = collections.deque(maxlen=50)
+        self._tick_wall_ns = int(_NS / self._config.inner_rate_hz)
         self._warn_ns = int(p('absent_warning_s') * _NS)
         self._stale_ns = int(p('stale_setpoint_s') * _NS)
         self._ack_timeout_s = float(p('start_ack_timeout_s'))
+        self._linger_s = float(p('end_linger_s'))
 
         world = self._world
         self._uav_ids = self._config.uav_ids
@@ -322,7 +335,11 @@ class SimNode(Node):
                 continue
             now = time.monotonic_ns()
             if self._lockstep:
-                deadline = self._last_pub_wall + self._republish_ns
+                if self._outstanding == 0:
+                    # Nothing to wait for (every UAV in a dropout): one tick per tick period.
+                    deadline = self._last_pub_wall + self._tick_wall_ns
+                else:
+                    deadline = self._last_pub_wall + self._republish_after_ns
             else:
                 deadline = self._wall0 + int((self._world.k + 1 - self._k0) * _NS / (
                     self._config.inner_rate_hz * self._speed))
@@ -346,7 +363,10 @@ class SimNode(Node):
             if not self._lockstep:
                 self._on_free_timer()
             elif now >= deadline:
-                self._on_wall_timer()
+                if self._outstanding == 0:
+                    self._advance()
+                else:
+                    self._on_wall_timer()
             if now - last_service >= service_ns:
                 last_service = now
                 executor.spin_once(timeout_sec=0.0)
@@ -380,11 +400,18 @@ class SimNode(Node):
         d('republish_period_s', 0.01,
           'Wall time between re-publications while waiting, and before start [s]',
           _float_range(0.001, 1.0))
+        d('republish_max_s', 0.25,
+          'Longest wall time between re-publications while waiting [s]; the period adapts to '
+          '1.5 x the slowest of the last 50 ticks, within [republish_period_s, this]',
+          _float_range(0.001, 10.0))
         d('absent_warning_s', 2.0, 'Wall time waiting before a warning names absent nodes [s]',
           _float_range(0.1, 3600.0))
         d('stale_setpoint_s', 0.5,
           'Free running: setpoints older than this (sim time) are rejected as stale [s]',
           _float_range(0.0, 60.0))
+        d('end_linger_s', 0.2,
+          'Wall time the executable stays up after the mission, re-sending the last tick [s]',
+          _float_range(0.0, 10.0))
         d('start_ack_timeout_s', 1.0,
           'Wall time to wait for /mission/start to be acknowledged by its subscribers [s]',
           _float_range(0.0, 30.0))
@@ -412,6 +439,23 @@ class SimNode(Node):
     def counters(self) -> DiagnosticCounters:
         """Return the diagnostic counters."""
         return self._counters
+
+    def linger(self, executor: Executor) -> None:
+        """
+        Spin ``end_linger_s`` after the end of the mission, sending the last tick once more.
+
+        Best-effort samples published just before a process exits may never be delivered: this
+        gives the recorder and the controllers the last odometry and clock.
+        """
+        if self._phase != 'done' or not self.context.ok():
+            return
+        deadline = time.monotonic() + self._linger_s
+        resent = False
+        while self.context.ok() and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.02)
+            if not resent and time.monotonic() >= deadline - self._linger_s / 2:
+                self._publish_tick()
+                resent = True
 
     def stop(self) -> None:
         """Make :meth:`run` return at its next iteration (the mission does not end cleanly)."""
@@ -490,16 +534,28 @@ class SimNode(Node):
         struct.pack_into(self._clock_fmt, self._clock_data, 4, stamp_ns // _NS, stamp_ns % _NS)
         self._clock_pub.publish(bytes(self._clock_data))
 
-    def _publish_tick(self) -> None:
-        """Publish the odometry of the current tick, then the clock."""
+    def _publish_tick(self, again: bool = False) -> None:
+        """
+        Publish the odometry of the current tick, then the clock.
+
+        A re-publication (``again``) sends only the odometry of the UAVs whose controller or
+        decision node has not answered yet, the targets only when a decision is missing, and
+        the clock.
+        """
         world = self._world
         stamp = world.stamp_ns()
         rows = world.measured().tolist()
         visible = world.uav_visible().tolist()
+        missing_decision = False
         for i, row in enumerate(rows):
+            if again:
+                waiting_tactic = self._expect_tac[i] and not self._decided[i]
+                missing_decision = missing_decision or waiting_tactic
+                if not ((self._expect_sp[i] and not self._answered[i]) or waiting_tactic):
+                    continue
             if visible[i]:
                 self._odom_pubs[i].publish(self._odom_templates[i].fill(stamp, *row))
-        if self._target_ids:
+        if self._target_ids and (missing_decision or not again):
             trows, tvis = world.targets()
             for j, row in enumerate(trows.tolist()):
                 if tvis[j]:
@@ -515,6 +571,11 @@ class SimNode(Node):
             return
         self._wait_ns = world.stamp_ns()
         self._wait_since_wall = self._last_pub_wall
+        if self._tick_walls:
+            # Re-publish only once this tick is late for this graph: 1.5 x the slowest of the
+            # last 50 ticks, at least republish_period_s, at most republish_max_s.
+            self._republish_after_ns = min(max(self._republish_ns, 3 * max(self._tick_walls) // 2),
+                                           self._republish_max_ns)
         visible = world.uav_visible().tolist()
         decision = self._expect_decision and world.is_decision_tick()
         outstanding = 0
@@ -525,9 +586,9 @@ class SimNode(Node):
             self._expect_tac[i] = decision and visible[i]
             outstanding += visible[i] + (decision and visible[i])
         self._outstanding = outstanding
-        if outstanding == 0:
+        if outstanding == 0 and not self._fast:
             # Nothing to wait for (every UAV in a dropout): advance from the executor, so that
-            # the setpoints that arrive meanwhile are taken first.
+            # the setpoints that arrive meanwhile are taken first (run() paces this itself).
             self._advance_gc.trigger()
 
     def _finish(self) -> None:
@@ -548,6 +609,8 @@ class SimNode(Node):
     def _advance(self) -> None:
         """Integrate to the next tick, then publish it (or end the mission)."""
         world = self._world
+        if self._lockstep:
+            self._tick_walls.append(time.monotonic_ns() - self._wait_since_wall)
         world.advance()
         self._begin_tick()
         if world.finished:
@@ -650,8 +713,8 @@ class SimNode(Node):
             return
         if self._phase != 'running' or not self._lockstep:
             return
-        if now - self._last_pub_wall >= self._republish_ns * 0.9:
-            self._publish_tick()
+        if now - self._last_pub_wall >= self._republish_after_ns * 0.9:
+            self._publish_tick(again=True)
             self._counters.count('republications')
             if now - self._wait_since_wall >= self._warn_ns:
                 self.get_logger().warning(
@@ -715,6 +778,7 @@ def main(args: list[str] | None = None) -> int:
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         node.run(executor)
+        node.linger(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

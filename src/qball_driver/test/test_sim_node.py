@@ -310,6 +310,9 @@ def test_holds_at_zero_until_matched_then_publishes_every_topic_at_its_rate(
     assert h.spin_until(lambda: sim.done, 60.0)
     assert h.spin_until(lambda: recorder.sim_counters().get('tick') == '100', 5.0)
     assert h.spin_until(lambda: recorder.has_all(2 * NS), 5.0)
+    assert h.spin_until(lambda: all(u.answered[-1] == 2 * NS for u in uavs + deciders
+                                    if u.controller is not None), 5.0)
+    assert h.spin_until(lambda: all(d.decided[-1] == 2 * NS for d in deciders), 5.0)
 
     assert len(starts) == 1 and stamp_ns(starts[0].stamp) == 0
     assert starts[0].frame_id == 'world'
@@ -560,7 +563,8 @@ def test_executable_runs_the_mission_and_exits_zero(harness: Harness) -> None:
         output = proc.stdout.read() if proc.stdout else ''
         assert proc.returncode == 0, output
     assert 'mission ended at t = 1.000 s' in output
-    assert NS in recorder.clock_ns()
+    assert h.spin_until(lambda: NS in recorder.clock_ns(), 5.0)
+    assert h.spin_until(lambda: all(u.answered[-1] == NS for u in uavs), 5.0)
     assert all(u.answered[:51] == [k * TICK_NS for k in range(51)] for u in uavs)
 
 
