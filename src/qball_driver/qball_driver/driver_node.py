@@ -58,10 +58,17 @@ class DriverStartError(ValueError):
     """The node's configuration is invalid; the message says which parameter and why."""
 
 
+# YAML 1.1 (rcl's parameter-file and -p parser) reads a bare `y` as boolean true, and PyYAML
+# writes the string 'y' without quotes: accept true for up_axis as 'y' (the only choice that
+# is a YAML 1.1 bool word), with a warning.
+_BOOL_TOLERANT = frozenset({'up_axis'})
+
+
 def _descriptor(spec: ParamSpec) -> ParameterDescriptor:
     extra = f'one of {list(spec.choices)}' if spec.choices else ''
     desc = ParameterDescriptor(description=spec.description, read_only=True,
-                               additional_constraints=extra)
+                               additional_constraints=extra,
+                               dynamic_typing=spec.name in _BOOL_TOLERANT)
     if spec.low is not None and spec.high is not None:
         if isinstance(spec.default, float):
             desc.floating_point_range = [FloatingPointRange(
@@ -183,6 +190,11 @@ class QballDriverNode(Node):
                 value = None
             if spec.default is None and value is not None:
                 value = [int(v) for v in value]
+            if spec.name in _BOOL_TOLERANT and value is True:
+                self.get_logger().warning(
+                    f'parameter {spec.name} was read as boolean true (an unquoted y in YAML or '
+                    f'-p): taken as y; quote the value in YAML')
+                value = 'y'
             if spec.choices and value not in spec.choices:
                 raise DriverStartError(f'parameter {spec.name} must be one of '
                                        f'{list(spec.choices)}; got {value!r}')

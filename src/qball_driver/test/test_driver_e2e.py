@@ -454,9 +454,17 @@ def test_node_declares_exactly_the_parameter_table() -> None:
         with pytest.raises(DriverStartError, match='use_sim_time is true'):
             QballDriverNode(node_name='sim_time_driver', context=context, parameter_overrides=[
                 *overrides, Parameter('use_sim_time', value=True)])
-        with pytest.raises(DriverStartError, match='quote it'):
-            QballDriverNode(node_name='bool_axis_driver', context=context, parameter_overrides=[
-                *overrides, Parameter('up_axis', value=True)])
+        # An unquoted y in a parameter file (YAML 1.1 reads it as true) still means 'y'.
+        tolerant = QballDriverNode(node_name='bool_axis_driver', context=context,
+                                   parameter_overrides=[*overrides,
+                                                        Parameter('up_axis', value=True)])
+        try:
+            assert tolerant.config.up_axis == 'y'
+        finally:
+            tolerant.destroy_node()
+        with pytest.raises(DriverStartError, match='up_axis must be one of'):
+            QballDriverNode(node_name='false_axis_driver', context=context, parameter_overrides=[
+                *overrides, Parameter('up_axis', value=False)])
     finally:
         if node is not None:
             node.destroy_node()
