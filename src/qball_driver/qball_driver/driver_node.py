@@ -131,8 +131,8 @@ class QballDriverNode(Node):
         self._last_mode = CommandMode.NONE
         self._started = False
         self._shut_down = False
-        self._natnet = NatNetClient(
-            NatNetClientConfig(
+        try:
+            natnet_config = NatNetClientConfig(
                 server_address=cfg.natnet_server_address,
                 command_port=cfg.natnet_command_port, data_port=cfg.natnet_data_port,
                 multicast_group=cfg.natnet_multicast_group,
@@ -140,8 +140,11 @@ class QballDriverNode(Node):
                 keepalive_period_s=cfg.natnet_keepalive_period_s,
                 stream_timeout_s=cfg.mocap_timeout_s,
                 connect_retry_s=cfg.natnet_connect_retry_s,
-                client_name=f'uav_tactics qball_driver uav{cfg.uav_id}'),
-            on_frame=self._on_natnet_frame, receive_clock=time.time)
+                client_name=f'uav_tactics qball_driver uav{cfg.uav_id}')
+        except ValueError as err:
+            raise DriverStartError(f'natnet client: {err}') from None
+        self._natnet = NatNetClient(natnet_config, on_frame=self._on_natnet_frame,
+                                    receive_clock=time.time)
         try:
             link_config = GumstixLinkConfig(
                 uri=cfg.gumstix_uri, role=cfg.gumstix_role, layout=cfg.layout,
