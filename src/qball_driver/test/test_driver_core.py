@@ -403,3 +403,21 @@ def test_real_lab_file_holds_placeholders_and_no_real_address() -> None:
 def test_core_imports_no_ros() -> None:
     source = Path(core.__file__).read_text(encoding='utf-8')
     assert not re.search(r'^\s*(import|from)\s+(rclpy|\w+_msgs)', source, re.MULTILINE)
+
+
+@pytest.mark.parametrize('up_axis', ['y', 'z'])
+def test_agrees_with_the_emulators_frame_helpers(up_axis: str) -> None:
+    # fake_motive / fake_gumstix convert with qball_driver.motive_frame (another implementation);
+    # the HIL loop is only meaningful if both agree.
+    motive_frame = pytest.importorskip('qball_driver.motive_frame')
+    for _ in range(20):
+        p = tuple(float(v) for v in RNG.normal(size=3))
+        q = random_quaternion()
+        assert motive_to_enu_position(p, up_axis) == pytest.approx(
+            motive_frame.motive_to_enu_position(p, up_axis))
+        assert enu_to_motive_position(p, up_axis) == pytest.approx(
+            motive_frame.enu_to_motive_position(p, up_axis))
+        ours = motive_to_enu_quaternion(q, up_axis)
+        theirs = motive_frame.motive_to_enu_quaternion(q, up_axis)
+        sign = 1.0 if theirs[3] >= 0.0 else -1.0  # ours is normalised to qw >= 0
+        assert ours == pytest.approx(tuple(sign * v for v in theirs))

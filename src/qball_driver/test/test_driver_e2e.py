@@ -29,6 +29,8 @@ import pytest
 from qball_driver.driver_core import PARAMETER_NAMES, PARAMETERS
 from qball_driver.driver_node import DriverStartError, QballDriverNode
 from qball_driver.emulator_process import EmulatorProcess
+from qball_driver.natnet import parse_packet, Version
+from qball_driver.natnet_client import FrameSample
 import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
@@ -468,4 +470,70 @@ def test_node_declares_exactly_the_parameter_table() -> None:
     finally:
         if node is not None:
             node.destroy_node()
+        rclpy.shutdown(context=context)
+
+
+def _shared_fixture(name: str) -> Path:
+    shared = Path(os.environ.get('UAV_TACTICS_SHARED') or ROOT.parent / 'shared')
+    path = shared / 'fixtures' / 'natnet' / 'mje-nz_python_natnet' / name
+    if not path.is_file():
+        pytest.skip(f'shared NatNet fixture not found: {path}')
+    return path
+
+
+def test_real_capture_frame_becomes_capture_stamped_enu_odometry() -> None:
+    # The captured NatNet 3.0 frame (RB 2, Y-up), handed to the node as its client would.
+    packet = parse_packet(_shared_fixture('mocapframe_packet_v3.bin').read_bytes(), Version(3, 0))
+    frame = packet.message
+    latency = frame.system_latency_s(3312787)
+    context = Context()
+    rclpy.init(context=context)
+    node = listener = None
+    executor = SingleThreadedExecutor(context=context)
+    try:
+        node = QballDriverNode(context=context, namespace='/uav1', parameter_overrides=[
+            Parameter('gumstix_uri', value='tcpip://127.0.0.1:9'),
+            Parameter('rigid_body_id', value=2), Parameter('recovery_frames', value=1),
+            Parameter('mocap_timeout_s', value=10.0)])  # no timeout during the test
+        listener = Node('listener', context=context)
+        got: list[Odometry] = []
+        listener.create_subscription(Odometry, '/uav1/odom', got.append, ODOM_QOS)
+        executor.add_node(node)
+        executor.add_node(listener)
+
+        def spin_until(condition: Callable[[], bool], timeout_s: float = 10.0) -> bool:
+            deadline = time.monotonic() + timeout_s
+            while not condition() and time.monotonic() < deadline:
+                executor.spin_once(timeout_sec=0.05)
+            return condition()
+
+        assert spin_until(lambda: node.count_subscribers('/uav1/odom') >= 1)
+        receive = 1_800_000_000.25
+        mono = time.monotonic()
+        sample = FrameSample(frame, receive, mono, latency, receive - latency)
+        node._on_natnet_frame(sample)
+        node._on_natnet_frame(sample)  # the same frame again: a duplicate, not published
+        assert spin_until(lambda: len(got) >= 1)
+        spin_until(lambda: False, 0.2)
+        assert len(got) == 1
+        odom = got[0]
+        assert stamp_s(odom) == pytest.approx(receive - 5.495e-3, abs=2e-6)
+        assert position(odom) == pytest.approx((0.1744466, 0.7343040, 1.4471314), abs=1e-6)
+        q = odom.pose.pose.orientation
+        assert math.degrees(math.atan2(2 * (q.w * q.z + q.x * q.y),
+                                       1 - 2 * (q.y * q.y + q.z * q.z))) == pytest.approx(
+            -61.3, abs=0.1)
+        # The occluded capture (RB 7, tracked) does not carry RB 2: the body is lost at once.
+        occluded = parse_packet(_shared_fixture('mocapframe_packet_occluded_v3.bin')
+                                .read_bytes(), Version(3, 0)).message
+        node._on_natnet_frame(FrameSample(occluded, receive + 0.01, mono + 0.01, None,
+                                          receive + 0.01))
+        assert spin_until(lambda: node._own.tracker.reason.value == 'absent', 2.0)
+        spin_until(lambda: False, 0.2)
+        assert len(got) == 1
+    finally:
+        executor.shutdown()
+        for n in (node, listener):
+            if n is not None:
+                n.destroy_node()
         rclpy.shutdown(context=context)
