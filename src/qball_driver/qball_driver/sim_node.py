@@ -11,7 +11,8 @@ that the decision ticks were answered, ``/uav<i>/tactic``. The world itself is
 Lockstep (``lockstep: true``, the default; docs/helpers/GRAPH.md): sim time holds at 0 (only
 ``/clock`` = 0 is published, every ``republish_period_s`` of wall time) until every expected
 node is matched; then ``/mission/start`` is published (stamp 0) and acknowledged, and tick 0
-starts. For each tick t_k the sim publishes the odometry stamped t_k, then ``/clock`` = t_k,
+starts. For each tick t_k the sim publishes the odometry stamped t_k (targets first, then the
+UAVs), then ``/clock`` = t_k,
 and waits for a setpoint stamped exactly t_k from every controller and, on decision ticks, a
 TacticDecision stamped exactly t_k from every decision node; then it integrates to t_{k+1}
 with those setpoints held. While it waits it re-publishes the clock and the odometry of the
@@ -536,30 +537,30 @@ class SimNode(Node):
 
     def _publish_tick(self, again: bool = False) -> None:
         """
-        Publish the odometry of the current tick, then the clock.
+        Publish the targets' and the UAVs' odometry of the current tick, then the clock.
 
+        Targets go first: a decision node that senses them on its own odometry of t_k then
+        most likely already holds the targets' sample of t_k (DDS does not order topics).
         A re-publication (``again``) sends only the odometry of the UAVs whose controller or
         decision node has not answered yet, the targets only when a decision is missing, and
         the clock.
         """
         world = self._world
         stamp = world.stamp_ns()
-        rows = world.measured().tolist()
-        visible = world.uav_visible().tolist()
-        missing_decision = False
-        for i, row in enumerate(rows):
-            if again:
-                waiting_tactic = self._expect_tac[i] and not self._decided[i]
-                missing_decision = missing_decision or waiting_tactic
-                if not ((self._expect_sp[i] and not self._answered[i]) or waiting_tactic):
-                    continue
-            if visible[i]:
-                self._odom_pubs[i].publish(self._odom_templates[i].fill(stamp, *row))
-        if self._target_ids and (missing_decision or not again):
+        if self._target_ids and (not again or any(
+                e and not d for e, d in zip(self._expect_tac, self._decided))):
             trows, tvis = world.targets()
             for j, row in enumerate(trows.tolist()):
                 if tvis[j]:
                     self._target_pubs[j].publish(self._target_templates[j].fill(stamp, *row))
+        rows = world.measured().tolist()
+        visible = world.uav_visible().tolist()
+        for i, row in enumerate(rows):
+            if again and not ((self._expect_sp[i] and not self._answered[i])
+                              or (self._expect_tac[i] and not self._decided[i])):
+                continue
+            if visible[i]:
+                self._odom_pubs[i].publish(self._odom_templates[i].fill(stamp, *row))
         self._publish_clock(stamp)
         self._last_pub_wall = time.monotonic_ns()
 

@@ -443,12 +443,21 @@ def test_an_absent_controller_freezes_time_and_a_new_one_resumes_it(
 
     failing = ScriptedUav(h.context, 3, until_tick_10)
     h.add(*failing.nodes)
+    recorder = Recorder(h.context, (1, 2, 3), (1,))
+    h.add(recorder.node)
     sim = h.start_sim(scenario, duration_s=1.0, absent_warning_s=0.2)
     assert h.spin_until(lambda: sim.world.k == 10, 30.0)
     republished = sim.counters.get('republications')
-    h.spin_for(0.6)  # the controller of UAV3 never answers t_10: sim time is frozen
+    h.spin_for(0.8)  # the controller of UAV3 never answers t_10: sim time is frozen
     assert sim.world.k == 10 and not sim.done
-    assert sim.counters.get('republications') >= republished + 10  # every ~10 ms
+    # Re-published every 10-250 ms (adapted to this graph's tick time), and only what is
+    # still waited for: UAV3's odometry and the clock.
+    assert sim.counters.get('republications') >= republished + 3
+    t10 = 10 * TICK_NS
+    assert recorder.stamps('/uav3/odom').count(t10) >= 4
+    assert recorder.stamps('/uav1/odom').count(t10) == 1
+    assert recorder.stamps('/target1/odom').count(t10) == 1
+    assert recorder.clock_ns().count(t10) >= 4
     assert sim._absent() == ['setpoint of UAV 3 from /uav3/mpc_controller']
     assert failing.answered.count(10 * TICK_NS) == 1  # it saw the tick once; then duplicates
     h.executor.remove_node(failing.controller)
