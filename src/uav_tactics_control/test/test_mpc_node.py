@@ -341,7 +341,8 @@ def test_mission_modes_peers_restart_and_stale_odometry(graph: Graph) -> None:
     # A ControllerState at every MPC tick (and more on mode changes).
     mpc_ticks = {k * MPC_EVERY * TICK_NS for k in range(s.k // MPC_EVERY + 1)}
     assert graph.spin_until(lambda: mpc_ticks <= {_ns(m.header.stamp) for m in s.states},
-                            republish=False), 'a ControllerState missing at an MPC tick'
+                            republish=False), \
+        f'no ControllerState at {sorted(mpc_ticks - {_ns(m.header.stamp) for m in s.states})}'
     # Every tick answered exactly once, so far.
     assert sorted(s.setpoints) == [k * TICK_NS for k in range(s.k + 1)]
     assert all(len(v) == 1 for v in s.setpoints.values())
@@ -387,13 +388,17 @@ def test_mission_modes_peers_restart_and_stale_odometry(graph: Graph) -> None:
     for _ in range(5):
         graph.step()
         assert math.dist(s.setpoints[s.t_ns][-1], hold) < 0.2  # holding (rate limited)
-    # ... and fresh odometry ends it at once.
+    # ... and fresh odometry ends it: at its first tick, or at the next one when the clock of
+    # that tick was taken before its odometry (DDS does not order the two topics).
     n_states = len(s.states)
     s.publish_own_odom = True
+    fresh_ns = s.t_ns + TICK_NS
     graph.step()
-    assert graph.spin_until(lambda: len(s.states) > n_states, republish=False)
-    assert s.states[-1].mode == ControllerState.MODE_ENCIRCLEMENT, s.states[n_states:]
-    assert _ns(s.states[-1].header.stamp) == s.t_ns
+    graph.step()
+    assert graph.spin_until(lambda: s.states[-1].mode != ControllerState.MODE_FAILSAFE,
+                            republish=False), s.states[n_states:]
+    assert s.states[-1].mode == ControllerState.MODE_ENCIRCLEMENT
+    assert _ns(s.states[-1].header.stamp) <= fresh_ns + TICK_NS
     graph.run_until(6.0)
     _assert_valid_setpoints(s.setpoints)
     assert _max_step_per_window(s.setpoints) <= 0.5

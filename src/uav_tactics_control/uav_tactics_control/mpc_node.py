@@ -5,8 +5,9 @@ ROS glue around :class:`uav_tactics_control.core.UavControlCore`. Callbacks only
 cache; the control work runs in one tick function, driven
 
 - in lockstep (``lockstep`` and ``use_sim_time``): by the own odometry (a guard condition triggered
-  by the odometry callback answers tick t_k exactly once, stamped t_k, GRAPH.md), and by a ROS-time
-  timer at the inner-loop rate that answers only when the own odometry is stale;
+  by the odometry callback answers tick t_k exactly once, stamped t_k, GRAPH.md), and by the sim
+  clock (a jump callback of the ROS clock, called inside the /clock callback) that answers a tick
+  only when the own odometry is stale;
 - otherwise (free-running sim, lab): by the ROS-time timer at the inner-loop rate.
 
 Node-level modes on top of the core's (CONTRACT ControllerState): MODE_HOVER before /mission/start
@@ -206,6 +207,7 @@ class MpcControllerNode(Node):
         self._land_requested = False
         # ---- tick state
         self._answered_ns = -1
+        self._clock_tick_ns = -1
         self._last_mpc_index = -1
         self._mode = -1
         self._reason = -1
@@ -255,14 +257,17 @@ class MpcControllerNode(Node):
                                                    self._on_emergency_stop, EMERGENCY_STOP_QOS)
         self._land_srv = self.create_service(Trigger, 'land', self._on_land)
         self._guard = self.create_guard_condition(self._on_guard)
-        self._tick_timer = self.create_timer(1.0 / inner_rate_hz, self._on_timer)
+        # Lockstep: the clock's jump callback (run inside the /clock callback, no executor round
+        # of its own) answers a tick whose own odometry is stale. Otherwise: a ROS-time timer.
+        self._tick_timer = (None if self._lockstep
+                            else self.create_timer(1.0 / inner_rate_hz, self._on_timer))
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._diag_timer = self.create_timer(1.0, self._on_diagnostics, clock=steady)
         self._start_timer = self.create_timer(self._start_wait_s, self._on_start_wait,
                                               clock=steady)
         self._jump_handle = self.get_clock().create_jump_callback(
-            JumpThreshold(min_forward=None, min_backward=Duration(nanoseconds=-1),
-                          on_clock_change=False),
+            JumpThreshold(min_forward=Duration(nanoseconds=1) if self._lockstep else None,
+                          min_backward=Duration(nanoseconds=-1), on_clock_change=False),
             post_callback=self._on_time_jump)
         self.get_logger().info(
             f'uav {self._uav_id}: scenario {scenario.name!r} ({scenario_file}), model '
@@ -450,10 +455,12 @@ class MpcControllerNode(Node):
         if jump.delta.nanoseconds < 0:
             self._reset_after_time_jump()
             self._guard.trigger()
+        elif self._lockstep:
+            self._on_clock_tick(self.get_clock().now().nanoseconds)
 
     def _on_start_wait(self) -> None:
         self._start_waited = True
-        self._start_timer.cancel()
+        self.destroy_timer(self._start_timer)  # one-shot: out of the wait set
         self._guard.trigger()
 
     def _on_diagnostics(self) -> None:
@@ -464,23 +471,29 @@ class MpcControllerNode(Node):
     # ------------------------------------------------------------------ tick drivers
     def _on_guard(self) -> None:
         own = self._own
-        if self._lockstep and own is not None and own.stamp_ns > self._answered_ns:
+        if not self._lockstep:
+            return
+        if own is not None and own.stamp_ns > self._answered_ns:
             self._tick(own.stamp_ns)
+        elif self._clock_tick_ns > self._answered_ns:
+            # A tick of the clock while the own odometry is stale (deferred to this executor
+            # round, so that odometry of that tick already received is used instead).
+            if own is None or self._clock_tick_ns - own.stamp_ns > self._odom_timeout_ns:
+                self._tick(self._clock_tick_ns)
 
     def _on_timer(self) -> None:
-        now_ns = self.get_clock().now().nanoseconds
-        if not self._lockstep:
-            self._tick(now_ns)
-            return
-        # Lockstep: answer a tick of the clock only when the own odometry is stale (otherwise
-        # the odometry of that tick drives the answer).
+        self._tick(self.get_clock().now().nanoseconds)
+
+    def _on_clock_tick(self, now_ns: int) -> None:
+        """Answer the clock's tick in lockstep only when the own odometry is stale."""
         k = (now_ns * self._inner_rate_hz) / _NS
         tick_ns = int(round(round(k) * _NS / self._inner_rate_hz))
         own = self._own
         if tick_ns <= self._answered_ns:
             return
         if own is None or tick_ns - own.stamp_ns > self._odom_timeout_ns:
-            self._tick(tick_ns)
+            self._clock_tick_ns = tick_ns
+            self._guard.trigger()
 
     # ------------------------------------------------------------------ the tick
     def _usable_tactic(self, uav: int, tick_ns: int) -> conversions.TacticSample | None:
@@ -508,6 +521,7 @@ class MpcControllerNode(Node):
         self._own = None if self._own is None else conversions.OdomSample(
             -1, self._own.x, self._own.y, self._own.z, self._own.vx, self._own.vy)
         self._answered_ns = -1
+        self._clock_tick_ns = -1
         self._mpc_origin_ns = None
         self._tactics.clear()
         self._peer_odom.clear()
