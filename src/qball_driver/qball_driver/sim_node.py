@@ -286,8 +286,8 @@ class SimNode(Node):
         self._tick_timer = self.create_timer(p('republish_period_s'), self._on_wall_timer,
                                              clock=steady)
         self._free_timer = None
-        # Free running catches up at most 0.25 s of wall time in one burst, then rebases.
-        self._max_burst = max(20, int(0.25 * self._config.inner_rate_hz * self._speed))
+        # Free running catches up at most 0.5 s of wall time in one burst, then rebases.
+        self._max_burst = max(20, int(0.5 * self._config.inner_rate_hz * self._speed))
         if not self._lockstep:
             period = max(1.0 / (self._config.inner_rate_hz * self._speed), 0.0005)
             self._free_timer = self.create_timer(period, self._on_free_timer, clock=steady)
@@ -605,7 +605,9 @@ class SimNode(Node):
             f'sim: mission ended at t = {self._world.time_s():.3f} s after {wall_s:.3f} s of wall '
             f'time ({self._world.time_s() / max(wall_s, 1e-9):.2f}x real time), sim CPU '
             f'{cpu_s:.3f} s ({1e3 * cpu_s / max(self._world.k, 1):.3f} ms per tick), '
-            f'{self._counters.get("republications")} re-publications')
+            f'{self._counters.get("republications")} re-publications'
+            + ('' if self._lockstep else
+               f', {self._counters.get("overrun_ticks")} ticks skipped behind real time'))
 
     def _advance(self) -> None:
         """Integrate to the next tick, then publish it (or end the mission)."""
