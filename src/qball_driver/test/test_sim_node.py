@@ -204,6 +204,14 @@ class Harness:
         thread.start()
         return sim
 
+    def add_sim(self, scenario: Path, **params: object) -> SimNode:
+        """Create a sim that the test thread's executor runs (no run(): the composable path)."""
+        overrides = [Parameter('scenario_file', value=str(scenario))]
+        overrides += [Parameter(k, value=v) for k, v in params.items()]
+        sim = SimNode(context=self.context, parameter_overrides=overrides)
+        self.add(sim)
+        return sim
+
     def spin_until(self, condition: Callable[[], bool], timeout_s: float) -> bool:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
@@ -373,6 +381,32 @@ def test_lockstep_runs_are_identical_bit_for_bit(harness: Harness, tmp_path: Pat
     start = deserialize_message(first[1][0], Odometry).pose.pose.position
     end = deserialize_message(first[1][2 * NS], Odometry).pose.pose.position
     assert end.x - start.x > 0.2  # the trajectory is not trivial
+
+
+def test_a_plain_executor_runs_the_same_lockstep_mission(harness: Harness,
+                                                         tmp_path: Path) -> None:
+    scenario = write_scenario(tmp_path, plant={'measurement_noise': [0.02, 0.05]})
+    h = harness
+    fast = run_recorded(h, scenario, duration_s=1.0)
+    reference = {u: fast.by_stamp(f'/uav{u}/odom') for u in (1, 2, 3)}
+    h.close()
+    scripted(h)
+    recorder = Recorder(h.context, (1, 2, 3), (1,))
+    h.add(recorder.node)
+    sim = h.add_sim(scenario, duration_s=1.0, expect_recorder=True)
+    assert h.spin_until(lambda: sim.done, 60.0)
+    assert h.spin_until(lambda: recorder.has_all(NS), 5.0)
+    for uid in (1, 2, 3):
+        assert recorder.by_stamp(f'/uav{uid}/odom') == reference[uid]
+    h.close()
+    scripted(h, policy=None)
+    recorder = Recorder(h.context, (1, 2, 3), (1,))
+    h.add(recorder.node)
+    sim = h.add_sim(scenario, duration_s=0.5, lockstep=False, speed=2.0)
+    assert h.spin_until(lambda: sim.done, 60.0)
+    assert h.spin_until(lambda: recorder.has_all(NS // 2), 5.0)
+    running = [c for c in recorder.clock_ns() if c > 0]
+    assert running == sorted(set(running)) and running[-1] == NS // 2
 
 
 def test_mocap_dropout_withholds_odometry_and_never_stalls_lockstep(
