@@ -106,11 +106,13 @@ def _wrap(mpc: object, sink: list, scenario: str) -> None:
 
     def recording(*args, **kwargs):  # noqa: ANN002, ANN003
         copied = tuple(np.array(a, copy=True) if isinstance(a, np.ndarray) else a for a in args)
-        if 'encirclers' in kwargs or len(args) == 6:
-            enc = kwargs.get('encirclers', args[5] if len(args) == 6 else None)
+        if isinstance(mpc, FormationMpc):  # (own, u_prev, reference, encirclers)
+            enc = args[3] if len(args) > 3 else kwargs.get('encirclers')
             enc = [(np.array(p, copy=True), np.array(v, copy=True)) for p, v in (enc or [])]
-            copied = copied[:5] + (enc,)
-        sink.append((scenario, copied, dict(kwargs)))
+            copied = copied[:3] + (enc,)
+            sink.append((scenario, copied, {}))
+        else:
+            sink.append((scenario, copied, dict(kwargs)))
         return original(*args, **kwargs)
 
     mpc.solve = recording
@@ -174,7 +176,7 @@ class FormationCvxpy:
         self.k = k
 
     def step(self, args: tuple) -> np.ndarray:
-        error, _du0, ref, own, u_prev, enc = args
+        own, u_prev, ref, enc = args
         self.x0.value = own
         self.u_prev.value = u_prev
         self.ref.value = ref

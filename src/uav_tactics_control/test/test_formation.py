@@ -71,7 +71,7 @@ def test_head_cost_and_constraints(solver: str) -> None:
     own = np.array([2.0, 1.2, 0.3, 0.2])
     u_prev = MODEL.feedforward(own[:2], own[2:])
     ref = head_reference(0.0, (2.4, 1.4), (0.0, 0.2))  # drives toward the box corner
-    sol = mpc.solve(own, u_prev, ref, own, u_prev)
+    sol = mpc.solve(own, u_prev, ref)
     assert sol.qp.ok
     plan = sol.plan_m
     assert np.all(plan[:, 0] <= 2.5 + 1e-6) and np.all(plan[:, 1] <= 1.5 + 1e-6)
@@ -86,8 +86,8 @@ def test_separation_half_plane_is_respected() -> None:
     u_prev = MODEL.feedforward(own[:2], own[2:])
     ref = head_reference(0.0, (12.0, 0.0), (0.2, 0.0))  # the slot lies beyond the encircler
     encircler = (np.array([11.0, 0.05]), np.array([0.0, 0.0]))
-    free = mpc.solve(own, u_prev, ref, own, u_prev)
-    sol = mpc.solve(own, u_prev, ref, own, u_prev, [encircler])
+    free = mpc.solve(own, u_prev, ref)
+    sol = mpc.solve(own, u_prev, ref, [encircler])
     assert sol.qp.ok
     ad, bd = MODEL.discretize(0.5)
 
@@ -105,7 +105,7 @@ def test_separation_half_plane_is_respected() -> None:
     assert sol.cost == pytest.approx(direct_cost(mpc, own, u_prev, ref, sol.plan_m,
                                                  [(*encircler, normal)]), rel=1e-6)
     # Rows are released again when the encircler goes away.
-    again = mpc.solve(own, u_prev, ref, own, u_prev, [])
+    again = mpc.solve(own, u_prev, ref, [])
     np.testing.assert_allclose(again.input_m, free.input_m, atol=1e-9)
 
 
@@ -118,8 +118,8 @@ def test_daqp_and_osqp_agree_on_first_input(seed: int) -> None:
     u_prev = np.clip(u_prev, [-2.5, -1.5], [2.5, 1.5])
     ref = head_reference(0.0, tuple(rng.uniform(-2.0, 2.0, 2)), tuple(rng.uniform(-.3, .3, 2)))
     enc = [(own[:2] + rng.uniform(-0.8, 0.8, 2), rng.uniform(-0.2, 0.2, 2))] if seed % 2 else []
-    a = daqp_mpc.solve(own, u_prev, ref, own, u_prev, enc)
-    b = osqp_mpc.solve(own, u_prev, ref, own, u_prev, enc)
+    a = daqp_mpc.solve(own, u_prev, ref, enc)
+    b = osqp_mpc.solve(own, u_prev, ref, enc)
     assert a.qp.ok and b.qp.ok
     np.testing.assert_allclose(a.input_m, b.input_m, atol=1e-4)
     assert a.cost == pytest.approx(b.cost, rel=1e-4, abs=1e-6)

@@ -123,3 +123,17 @@ def test_mission_validation() -> None:
         mission.slot(3)
     with pytest.raises(ValueError, match='duration_s must be > 0'):
         PathLeg(0.0)
+
+
+def test_path_fast_paths_match_vectorised() -> None:
+    path = FormationPath((0.0, 1.0), (PathLeg(20.0), PathLeg(10.0, (0.0, -0.2)),
+                                      PathLeg(10.0, (0.1, 0.2))))
+    buf = np.zeros((8, 4))
+    for t in np.linspace(-1.0, 50.0, 103):
+        times = np.maximum(t, 0.0) + 0.5 * np.arange(1, 9)
+        path.position_velocity_into(times, buf)
+        np.testing.assert_allclose(buf[:, :2], path.position(times), atol=1e-12)
+        np.testing.assert_allclose(buf[:, 2:], path.velocity(times), atol=1e-12)
+        x, y, vx, vy = path.state(t)
+        np.testing.assert_allclose([x, y], path.position(t), atol=1e-12)
+        np.testing.assert_allclose([vx, vy], path.velocity(t), atol=1e-12)

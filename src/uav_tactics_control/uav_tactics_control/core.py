@@ -381,6 +381,7 @@ class UavControlCore:
         self.config = config
         self.mission = mission
         self._slot = np.asarray(mission.slot(uav_id), dtype=float)
+        self._slot_xy = mission.slot(uav_id)
         box = mission.setpoint_box
         self._box = box
         osqp_settings = config.osqp_settings()
@@ -781,6 +782,8 @@ class UavControlCore:
             (xlo, xhi), (ylo, yhi) = self._box[0], self._box[1]
             u_prev = np.array([clip(float(u_prev[0]), xlo, xhi), clip(float(u_prev[1]), ylo, yhi)])
         ref = self._ref_buf
+        path = self.mission.path
+        sx, sy = self._slot_xy
         if roles.kind == 'peer':
             # The reference UAV is predicted in steady formation: its measured state moved with the
             # virtual leader's path over the horizon (position p_j + p_v(t_l) - p_v(t), velocity
@@ -789,32 +792,28 @@ class UavControlCore:
             # constant instead predicts the anchored model decelerating (-a v t) and leaves the
             # follower ~3 cm behind at 0.2 m/s, and ignoring the path makes it lag at a reversal.
             peer = peers[roles.reference_id]
-            pj = np.asarray(peer.position_m[:2], dtype=float)
-            vj = np.asarray(peer.velocity_mps[:2], dtype=float)  # type: ignore[index]
-            offset = self._slot - np.asarray(self.mission.slot(roles.reference_id))
-            path = self.mission.path
+            ox, oy = self.mission.slots_m[roles.reference_id]
+            pvx, pvy, vvx, vvy = path.state(t_s)
+            px = peer.position_m[0] + sx - ox
+            py = peer.position_m[1] + sy - oy
             path.position_velocity_into(t_s + self._steps_s, ref)
-            pv0 = path.position(t_s)
-            vv0 = path.velocity(t_s)
-            ref[:, 0:2] += pj + offset - pv0
-            ref[:, 2:4] += vj - vv0
-            error = own
-            du = u_prev
-            sep_err = float(np.hypot(*(own[:2] - pj - offset)))
+            ref[:, 0] += px - pvx
+            ref[:, 1] += py - pvy
+            ref[:, 2] += peer.velocity_mps[0] - vvx  # type: ignore[index]
+            ref[:, 3] += peer.velocity_mps[1] - vvy  # type: ignore[index]
+            sep_err = math.hypot(own[0] - px, own[1] - py)
         elif roles.kind == 'clear':
-            point = np.asarray(self.mission.clear_points_m[self.uav_id])
-            ref[:, 0:2] = point
+            cx, cy = self.mission.clear_points_m[self.uav_id]
+            ref[:, 0] = cx
+            ref[:, 1] = cy
             ref[:, 2:4] = 0.0
-            error = own
-            du = u_prev
-            sep_err = float(np.hypot(*(own[:2] - point)))
+            sep_err = math.hypot(own[0] - cx, own[1] - cy)
         else:
-            self.mission.path.position_velocity_into(t_s + self._steps_s, ref)
-            ref[:, 0:2] += self._slot
-            error = own
-            du = u_prev
-            slot = self.mission.path.position(t_s) + self._slot
-            sep_err = float(np.hypot(*(own[:2] - slot)))
+            path.position_velocity_into(t_s + self._steps_s, ref)
+            ref[:, 0] += sx
+            ref[:, 1] += sy
+            pvx, pvy, _, _ = path.state(t_s)
+            sep_err = math.hypot(own[0] - pvx - sx, own[1] - pvy - sy)
         encirclers = []
         for pid in roles.encirclers:
             p = peers[pid]
@@ -822,7 +821,7 @@ class UavControlCore:
                                      and _finite2(p.velocity_mps)) else (0.0, 0.0)
             encirclers.append((np.asarray(p.position_m, dtype=float),
                                np.asarray(vel, dtype=float)))
-        sol = self._formation.solve(error, du, ref, own, u_prev, encirclers)
+        sol = self._formation.solve(own, u_prev, ref, encirclers)
         ok = sol.qp.ok and not forced
         if ok:
             self._u_form = sol.input_m

@@ -158,10 +158,11 @@ class FormationMpc:
         hessian[n_u:, n_u:] = 2.0 * slack_weight * np.eye(m)
         hessian = 0.5 * (hessian + hessian.T)
         self._q_bar = q_bar
-        # Parameter vector theta = [Z0 (4), du0 (2), rvec (4M), x_abs (4), u_abs (2)].
-        self._n_theta = 4 + 2 + 4 * m + 4 + 2
-        e_map = np.hstack([phi, gamma1, -np.eye(4 * m)])  # e = free error trajectory
-        free_abs = np.hstack([phi, gamma1])  # own absolute free trajectory from [x_abs, u_abs]
+        # Parameter vector theta = [x (4), u_prev (2), reference (4M), 1].
+        nt = 4 + 2 + 4 * m + 1
+        self._n_theta = nt
+        e_map = np.hstack([phi, gamma1, -np.eye(4 * m)])  # free tracking error trajectory
+        free_abs = np.hstack([phi, gamma1])  # own free trajectory from [x, u_prev]
         vel_rows = np.zeros((4 * m, 4 * m))
         pos_rows = np.zeros((2 * m, 4 * m))
         for step in range(m):
@@ -169,19 +170,33 @@ class FormationMpc:
             pos_rows[2 * step:2 * step + 2, 4 * step:4 * step + 2] = np.eye(2)
         speed_s = vel_rows @ s_mat  # (4M, 2M) projections of the forced velocities
         pos_s = pos_rows @ s_mat  # (2M, 2M) forced positions
-        # Stacked affine map from theta: [f_u (2M), sqrt(Q) e (4M), offsets of the bounds of the
-        # box and speed rows (10M: -tile(u_abs), -speed free, -speed free), position free (2M)].
-        i_abs = 6 + 4 * m
-        big = np.zeros((18 * m, self._n_theta))
-        big[0:n_u, 0:i_abs] = 2.0 * s_mat.T @ (q_bar[:, None] * e_map)
-        big[n_u:6 * m, 0:i_abs] = np.sqrt(q_bar)[:, None] * e_map
-        big[6 * m:8 * m, i_abs + 4:i_abs + 6] = -np.tile(np.eye(2), (m, 1))
-        big[8 * m:12 * m, i_abs:i_abs + 6] = -vel_rows @ free_abs
-        big[12 * m:16 * m, i_abs:i_abs + 6] = -vel_rows @ free_abs
-        big[16 * m:18 * m, i_abs:i_abs + 6] = pos_rows @ free_abs
-        self._big = big
-        self._out = np.zeros(18 * m)
-        self._theta = np.zeros(self._n_theta)
+        (xlo, xhi), (ylo, yhi) = setpoint_box_xy
+        c1 = nt - 1
+        # Affine maps of theta (constants in the last column), evaluated straight into the QP's
+        # vectors: f_u, sqrt(Q) e (for the constant of J), the bounds of the box and speed rows.
+        self._f_map = np.zeros((n_u, nt))
+        self._f_map[:, :c1] = 2.0 * s_mat.T @ (q_bar[:, None] * e_map)
+        self._e_map = np.zeros((4 * m, nt))
+        self._e_map[:, :c1] = np.sqrt(q_bar)[:, None] * e_map
+        g_up = np.zeros((10 * m, nt))
+        g_lo = np.zeros((10 * m, nt))
+        g_up[0:n_u, 4:6] = -np.tile(np.eye(2), (m, 1))
+        g_lo[0:n_u, 4:6] = -np.tile(np.eye(2), (m, 1))
+        g_up[0:n_u, c1] = np.tile([xhi, yhi], m)
+        g_lo[0:n_u, c1] = np.tile([xlo, ylo], m)
+        g_up[n_u:6 * m, 0:6] = -vel_rows @ free_abs
+        g_up[n_u:6 * m, c1] = max_speed_mps
+        g_lo[n_u:6 * m, c1] = -np.inf
+        g_up[6 * m:10 * m, c1] = np.inf
+        g_lo[6 * m:10 * m, 0:6] = -vel_rows @ free_abs
+        g_lo[6 * m:10 * m, c1] = -max_speed_mps
+        self._g_up = g_up
+        self._g_lo = g_lo
+        self._pos_map = np.zeros((2 * m, nt))
+        self._pos_map[:, 0:6] = pos_rows @ free_abs
+        self._e_buf = np.zeros(4 * m)
+        self._theta = np.zeros(nt)
+        self._theta[c1] = 1.0
         # General constraints: box (2M), speed upper (4M), speed lower (4M), separation (K M).
         k_rows = max_separation_peers * m
         n_rows = 2 * m + 8 * m + k_rows
@@ -203,11 +218,6 @@ class FormationMpc:
             mask[rows, n_u:] = np.eye(m, dtype=bool)
         self._a = a
         self._qp = DenseQp(hessian, a, solver, osqp_settings, matrix_mask=mask)
-        (xlo, xhi), (ylo, yhi) = setpoint_box_xy
-        self._hi_const = np.concatenate([np.tile([xhi, yhi], m), np.full(4 * m, max_speed_mps),
-                                         np.full(4 * m, np.inf)])
-        self._lo_const = np.concatenate([np.tile([xlo, ylo], m), np.full(4 * m, -np.inf),
-                                         np.full(4 * m, -max_speed_mps)])
         self._lower_tri = lower_tri
         self._sep_active = 0
         qp = self._qp
@@ -227,26 +237,24 @@ class FormationMpc:
         """Return the underlying QP (for benchmarks and tests)."""
         return self._qp
 
-    def solve(self, error_state: FloatArray, input_offset_m: FloatArray, reference: FloatArray,
-              own_state: FloatArray, u_prev_m: FloatArray,
+    def solve(self, own_state: FloatArray, u_prev_m: FloatArray, reference: FloatArray,
               encirclers: list[tuple[FloatArray, FloatArray]] | None = None
               ) -> FormationSolution:
         """
-        Solve one step.
+        Solve one step: track ``reference`` with the own predicted state.
+
+        For a follower ``reference`` is the reference UAV's predicted state plus the slot offset
+        [D, 0]; then ``x_i(l) - reference(l)`` is the neighbour error Z - D-bar of S-2/S-4. For
+        the chain head it is the virtual leader's slot trajectory [p_v + o_i, v_v].
 
         Parameters
         ----------
-        error_state : ndarray
-            (4,) Z0: own state minus the reference UAV's state (follower) or own state (chain
-            head).
-        input_offset_m : ndarray
-            (2,) u_prev - u_j (follower) or u_prev (chain head) [m].
-        reference : ndarray
-            (M, 4) desired Z over l = 1..M: [D, 0, 0] (follower) or [p_v + o_i, v_v] (chain head).
         own_state : ndarray
-            (4,) own absolute state [x, y, vx, vy].
+            (4,) own state [x, y, vx, vy] [m, m/s].
         u_prev_m : ndarray
             (2,) own previous set-point u(k-1) [m].
+        reference : ndarray
+            (M, 4) desired own state over l = 1..M.
         encirclers : list | None
             (position (2,), velocity (2,)) of encircling UAVs to keep ``separation_m`` from.
 
@@ -260,23 +268,19 @@ class FormationMpc:
         n = self._n
         n_u = self._n_u
         theta = self._theta
-        theta[0:4] = error_state
-        theta[4:6] = input_offset_m
+        theta[0:4] = own_state
+        theta[4:6] = u_prev_m
         theta[6:6 + 4 * m] = reference.reshape(-1)
-        theta[6 + 4 * m:10 + 4 * m] = own_state
-        theta[10 + 4 * m:12 + 4 * m] = u_prev_m
-        out = np.dot(self._big, theta, out=self._out)
         qp = self._qp
-        qp.f[:n_u] = out[0:n_u]
-        e_w = out[n_u:6 * m]
+        np.dot(self._f_map, theta, out=qp.f[:n_u])
+        e_w = np.dot(self._e_map, theta, out=self._e_buf)
         constant = float(np.dot(e_w, e_w))
-        offsets = out[6 * m:16 * m]
-        np.add(self._hi_const, offsets, out=qp.upper[n:n + 10 * m])
-        np.add(self._lo_const, offsets, out=qp.lower[n:n + 10 * m])
+        np.dot(self._g_up, theta, out=qp.upper[n:n + 10 * m])
+        np.dot(self._g_lo, theta, out=qp.lower[n:n + 10 * m])
         if encirclers or self._sep_active:
             count = min(len(encirclers), self.max_peers) if encirclers else 0
-            self._set_separation(encirclers[:count] if count else [], out[16 * m:18 * m],
-                                 own_state)
+            self._set_separation(encirclers[:count] if count else [],
+                                 self._pos_map @ theta, own_state)
         result = qp.solve()
         if result.ok:
             cost = result.objective + constant

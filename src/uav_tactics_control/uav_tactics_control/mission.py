@@ -4,6 +4,7 @@ Mission geometry: virtual leader path, formation slots, clear points, limits (SP
 Everything is built from plain Python values so that a YAML scenario loader can construct it.
 """
 
+import bisect
 from dataclasses import dataclass, field
 import math
 
@@ -81,6 +82,11 @@ class FormationPath:
         object.__setattr__(self, '_t0', t0)
         object.__setattr__(self, '_p0', p0)
         object.__setattr__(self, '_v', v)
+        # Plain-float copies for the scalar fast paths (bisect instead of numpy calls).
+        object.__setattr__(self, '_t0_list', [float(x) for x in t0])
+        object.__setattr__(self, '_rows', [(float(t0[i]), float(p0[i, 0]), float(p0[i, 1]),
+                                            float(v[i, 0]), float(v[i, 1]))
+                                           for i in range(n + 1)])
         hover = 0.0
         for leg in legs:
             if leg.velocity_mps != (0.0, 0.0):
@@ -156,10 +162,45 @@ class FormationPath:
             (M, 4) buffer: columns x, y, vx, vy.
 
         """
+        t_list = self._t0_list  # type: ignore[attr-defined]
+        first = max(bisect.bisect_right(t_list, float(times_s[0])) - 1, 0)
+        last = max(bisect.bisect_right(t_list, float(times_s[-1])) - 1, 0)
+        if first == last:  # one leg over the whole horizon: no per-row indexing
+            t0, px, py, vx, vy = self._rows[first]  # type: ignore[attr-defined]
+            out[:, 2] = vx
+            out[:, 3] = vy
+            np.multiply(times_s - t0, vx, out=out[:, 0])
+            np.multiply(times_s - t0, vy, out=out[:, 1])
+            out[:, 0] += px
+            out[:, 1] += py
+            return
         i = self._segment(times_s)
         v = self._v[i]  # type: ignore[attr-defined]
         out[:, 2:] = v
         out[:, :2] = self._p0[i] + v * (times_s - self._t0[i])[:, None]  # type: ignore
+
+    def state(self, t_s: float) -> tuple[float, float, float, float]:
+        """
+        Return (x, y, vx, vy) of the virtual leader at ``t_s`` as floats (scalar fast path).
+
+        Parameters
+        ----------
+        t_s : float
+            Mission time [s]; t < 0 gives the start at rest.
+
+        Returns
+        -------
+        tuple of float
+            Position [m] and velocity [m/s].
+
+        """
+        if t_s < 0.0:
+            return self.start_m[0], self.start_m[1], 0.0, 0.0
+        t_list = self._t0_list  # type: ignore[attr-defined]
+        i = max(bisect.bisect_right(t_list, t_s) - 1, 0)
+        t0, px, py, vx, vy = self._rows[i]  # type: ignore[attr-defined]
+        dt = t_s - t0
+        return px + vx * dt, py + vy * dt, vx, vy
 
 
 @dataclass(frozen=True)
@@ -231,7 +272,9 @@ class MissionGeometry:
 
     def slot_position(self, uav_id: int, t_s: float) -> FloatArray:
         """Return the absolute slot position p_v(t) + o_i [m], shape (2,)."""
-        return self.path.position(t_s) + np.asarray(self.slot(uav_id))
+        x, y, _, _ = self.path.state(t_s)
+        ox, oy = self.slot(uav_id)
+        return np.array([x + ox, y + oy])
 
 
 def _pair(value: object, name: str) -> tuple[float, float]:
