@@ -199,7 +199,10 @@ class SimNode(Node):
         if not scenario_file:
             raise SimError('parameter scenario_file is required (path of a scenario YAML)')
         scenario = load_scenario(scenario_file)
-        extra = yaml.safe_load(p('faults') or '[]') or []
+        try:
+            extra = yaml.safe_load(p('faults') or '[]') or []
+        except yaml.YAMLError as exc:
+            raise SimError(f'parameter faults is not valid YAML: {exc}') from None
         if not isinstance(extra, list):
             raise SimError(f'parameter faults must be a YAML list of faults; got {extra!r}')
         duration = p('duration_s')
@@ -274,7 +277,6 @@ class SimNode(Node):
         self._fast = False
         self._start_wall = time.monotonic_ns()
         self._start_cpu = time.process_time()
-        self._last_topic_names: list[str] = []
         self._wall0 = 0
         self._k0 = 0
         self._rate_wall = time.monotonic_ns()
