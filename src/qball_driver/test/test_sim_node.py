@@ -423,13 +423,14 @@ def test_mocap_dropout_withholds_odometry_and_never_stalls_lockstep(
 def test_pose_noise_and_wind_appear_on_the_odometry(harness: Harness, tmp_path: Path) -> None:
     scenario = write_scenario(tmp_path, faults=[
         {'kind': 'pose_noise', 'start_s': 0.0, 'uav_ids': [1],
-         'values': {'position_std_m': 0.05}},
-        {'kind': 'wind', 'start_s': 0.0, 'uav_ids': [3], 'values': {'mean_mps2': [0.0, 0.5]}}])
+         'values': {'position_std_m': 0.05}}])
     h = harness
     scripted(h, policy=None)  # nobody commands: every UAV holds its initial position
     recorder = Recorder(h.context, (1, 2, 3), ())
     h.add(recorder.node)
-    sim = h.start_sim(scenario, duration_s=2.0, lockstep=False, speed=4.0, expect_recorder=True)
+    wind = '[{kind: wind, start_s: 0.0, uav_ids: [3], values: {mean_mps2: [0.0, 0.5]}}]'
+    sim = h.start_sim(scenario, duration_s=2.0, lockstep=False, speed=4.0, expect_recorder=True,
+                      faults=wind)  # a fault given by parameter, on top of the scenario's
     assert h.spin_until(lambda: sim.done, 60.0)
     assert h.spin_until(lambda: recorder.has_all(2 * NS), 5.0)
 
@@ -618,3 +619,6 @@ def test_main_refuses_an_invalid_scenario(tmp_path: Path,
     assert main(['sim', '--ros-args', '-p', f'scenario_file:={bad}']) == 2
     err = capsys.readouterr().err
     assert 'invalid configuration' in err and "missing key 'duration_s'" in err
+    assert main(['sim', '--ros-args', '-p', f'scenario_file:={PAPER}',
+                 '-p', "faults:='[{kind: wind, values: {gust: 1.0}}]'"]) == 2  # a YAML string
+    assert "unknown value 'gust'" in capsys.readouterr().err
