@@ -19,6 +19,7 @@
     max_setpoint_speed_mps: 4.0    # last-resort limit, 0.4 m per 0.1 s (S6: 0.5 m per 0.1 s)
     max_solver_failures: 8         # 4 s at 0.5 s per MPC tick (the horizon)
     start_wait_s: 2.0
+    qos_event_warnings: false      # true: rclpy's incompatible QoS/type warnings (costs per round)
     force_solver_failure: 0
     force_solver_failure_from: 0
     # Control core (uav_tactics_control.core.ControlConfig; SPEC §2.2, §4, §5, §9).

@@ -21,6 +21,7 @@
     max_setpoint_speed_mps: 2.0    # 0.2 m per 0.1 s: a tighter last-resort limit in a 5 x 3 m arena
     max_solver_failures: 4         # 2 s of failed MPC ticks, then hold
     start_wait_s: 2.0
+    qos_event_warnings: false      # true: rclpy's incompatible QoS/type warnings (costs per round)
     force_solver_failure: 0
     force_solver_failure_from: 0
     # Control core (uav_tactics_control.core.ControlConfig; SPEC §2.2, §4, §5, §9): the paper's values.

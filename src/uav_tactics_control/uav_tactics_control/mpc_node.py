@@ -30,6 +30,7 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 import rclpy
 from rclpy.clock import Clock, ClockType, JumpThreshold, TimeJump
 from rclpy.duration import Duration
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from std_msgs.msg import Empty, Header
@@ -238,23 +239,34 @@ class MpcControllerNode(Node):
         self._state_msg = ControllerState()
         self._state_header = Header()
         self._state_header.frame_id = conversions.WORLD_FRAME
-        self._setpoint_pub = self.create_publisher(PointStamped, 'setpoint', SETPOINT_QOS)
+        # rclpy's default QoS-event handlers (incompatible QoS / type warnings) add two
+        # waitables per entity to every executor round; they are opt-in here (qos_event_warnings).
+        events = p['qos_event_warnings']
+        pub_events = PublisherEventCallbacks(use_default_callbacks=events)
+        sub_events = SubscriptionEventCallbacks(use_default_callbacks=events)
+        self._sub_events = sub_events
+        self._setpoint_pub = self.create_publisher(PointStamped, 'setpoint', SETPOINT_QOS,
+                                                   event_callbacks=pub_events)
         self._state_pub = self.create_publisher(ControllerState, 'controller_state',
-                                                CONTROLLER_STATE_QOS)
+                                                CONTROLLER_STATE_QOS, event_callbacks=pub_events)
         # Odometry is parsed from its CDR bytes (raw): a full deserialization converts two
         # 36-double covariances per message, ~15x the cost of the fields the controller reads.
         self._odom_sub = self.create_subscription(Odometry, 'odom', self._on_odom, ODOM_QOS,
-                                                  raw=True)
+                                                  raw=True, event_callbacks=sub_events)
         self._tactic_subs = [self.create_subscription(
-            TacticDecision, 'tactic', lambda m: self._on_tactic(m, self._uav_id), TACTIC_QOS)]
+            TacticDecision, 'tactic', lambda m: self._on_tactic(m, self._uav_id), TACTIC_QOS,
+            event_callbacks=sub_events)]
         for peer in self._peer_ids:
             self._tactic_subs.append(self.create_subscription(
                 TacticDecision, f'/uav{peer}/tactic',
-                lambda m, peer=peer: self._on_tactic(m, peer), TACTIC_QOS))
+                lambda m, peer=peer: self._on_tactic(m, peer), TACTIC_QOS,
+                event_callbacks=sub_events))
         self._start_sub = self.create_subscription(Header, '/mission/start',
-                                                   self._on_mission_start, MISSION_START_QOS)
+                                                   self._on_mission_start, MISSION_START_QOS,
+                                                   event_callbacks=sub_events)
         self._estop_sub = self.create_subscription(Empty, '/emergency_stop',
-                                                   self._on_emergency_stop, EMERGENCY_STOP_QOS)
+                                                   self._on_emergency_stop, EMERGENCY_STOP_QOS,
+                                                   event_callbacks=sub_events)
         self._land_srv = self.create_service(Trigger, 'land', self._on_land)
         self._guard = self.create_guard_condition(self._on_guard)
         # Lockstep: the clock's jump callback (run inside the /clock callback, no executor round
@@ -319,6 +331,9 @@ class MpcControllerNode(Node):
              '/mission/start and, when started after the mission start (a restart), for the '
              'latched TacticDecision of the own decision node before answering ticks, so that a '
              'restarted controller resumes its mode [s]', 0.0, 60.0, ''),
+            ('qos_event_warnings', False, 'Warn about publishers and subscribers with '
+             'incompatible QoS or types (rclpy event handlers: two more waitables per entity in '
+             'every executor round) [-]', None, None, ''),
             ('force_solver_failure', 0, 'Test hook: treat this many MPC ticks as failed solves '
              '[MPC ticks]', 0, 1000000, ''),
             ('force_solver_failure_from', 0, 'Test hook: index of the first forced failure among '
@@ -704,7 +719,7 @@ class MpcControllerNode(Node):
             if peer not in self._peer_subs and peer in self._peer_ids:
                 self._peer_subs[peer] = self.create_subscription(
                     Odometry, odom_topic(peer), lambda m, peer=peer: self._on_peer_odom(m, peer),
-                    ODOM_QOS, raw=True)
+                    ODOM_QOS, raw=True, event_callbacks=self._sub_events)
         for peer in list(self._peer_subs):
             if peer in needed:
                 continue
