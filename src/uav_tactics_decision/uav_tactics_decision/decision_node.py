@@ -92,6 +92,7 @@ class DecisionNodeSettings:
     lockstep: bool
     stamp_future_tolerance_s: float
     relatch_wait_s: float
+    lockstep_wait_s: float
     blend_time_s: float
     velocity_window_s: float
     fault: ReceiveFaultConfig
@@ -197,6 +198,7 @@ def resolve_settings(params: dict[str, Any], scenario: Scenario) -> DecisionNode
         decision_dt_s=scenario.timing.decision_dt_s, lockstep=bool(params['lockstep']),
         stamp_future_tolerance_s=float(params['stamp_future_tolerance_s']),
         relatch_wait_s=float(params['relatch_wait_s']),
+        lockstep_wait_s=float(params['lockstep_wait_s']),
         blend_time_s=float(params['blend_time_s']),
         velocity_window_s=float(params['velocity_window_s']), fault=fault,
         sources=tuple(sources), **values)
@@ -252,6 +254,9 @@ PARAMETERS: dict[str, tuple[Any, str, Any]] = {
                                  _float_range(0.0, 60.0)),
     'relatch_wait_s': (2.0, 'Wall time to wait at start for the last state of the controller '
                        'before the first decision [s]', _float_range(0.0, 60.0)),
+    'lockstep_wait_s': (1.0, 'Lockstep: longest wall time a tick waits for the previous-tick '
+                        'decision of an active peer and the sample of t_k of an active target '
+                        '[s]', _float_range(0.0, 60.0)),
     'blend_time_s': (5.0, 'Blend time t_sm of the controller, to rebuild tactic_since when '
                      're-latching from a ControllerState [s]', _float_range(0.0, 60.0)),
     'velocity_window_s': (1.0, 'Window of the least-squares velocity estimate of a sensed target '
@@ -332,6 +337,7 @@ class TacticDecisionNode(Node):
         self._last_decision: PeerRecord | None = None
         self._mission_start_ns = 0
         self._pending_tick_ns: int | None = None
+        self._pending_since = 0.0
         self._answered_tick_ns: int | None = None
         self._published = 0
         self._start_steady = time.monotonic()
@@ -361,7 +367,6 @@ class TacticDecisionNode(Node):
                 TacticDecision, f'/uav{i}/tactic',
                 lambda msg, uid=i: self._on_peer_tactic(uid, msg), TACTIC_QOS)
             for i in self._peers]
-        self._tick_gc = self.create_guard_condition(self._on_tick)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._diag_timer = self.create_timer(1.0, self._publish_diagnostics, clock=steady)
         self._decision_timer = None
@@ -468,9 +473,14 @@ class TacticDecisionNode(Node):
             self._sense(stamp_ns, pos)
             if self._lockstep and self._is_decision_tick(stamp_ns):
                 self._pending_tick_ns = stamp_ns
+                self._pending_since = time.monotonic()
         if self._lockstep and self._pending_tick_ns is not None \
                 and self._pending_tick_ns != self._answered_tick_ns:
-            self._tick_gc.trigger()
+            # The tick is answered here, right after its odometry (GRAPH.md suggests a guard
+            # condition: one more executor round trip for no gain, the work is small; rclpy's
+            # experimental EventsExecutor, ~4x cheaper per callback, has no guard conditions but
+            # lost reliable depth-1 samples in our tests, so main() keeps rclpy.spin).
+            self._on_tick()
 
     def _on_target_odom(self, target_id: int, data: bytes) -> None:
         key = f'target{target_id}/odom'
@@ -491,6 +501,13 @@ class TacticDecisionNode(Node):
         self._counters.accept(key)
         self._targets[target_id] = _TargetSample(stamp_ns, pos)
         self._velocity[target_id].add(stamp_ns * 1e-9, pos)
+        if self._lockstep and stamp_ns == self._own_stamp_ns and self._own_position is not None:
+            spec = self._cfg.target(target_id)
+            if spec is not None:
+                self._sense_target(spec, stamp_ns, self._own_position)
+            if self._pending_tick_ns is not None \
+                    and self._pending_tick_ns != self._answered_tick_ns:
+                self._on_tick()  # the tick may have been waiting for this sample
 
     def _on_peer_tactic(self, uav_id: int, msg: TacticDecision) -> None:
         key = f'uav{uav_id}/tactic'
@@ -511,6 +528,9 @@ class TacticDecisionNode(Node):
         self._peers[uav_id].append(PeerRecord(
             time_to_ns(msg.header.stamp), uav_id, bool(msg.wish), float(msg.distance_m),
             int(msg.tactic), int(msg.target_id) if msg.target_known else 0, pos))
+        if self._lockstep and self._pending_tick_ns is not None \
+                and self._pending_tick_ns != self._answered_tick_ns:
+            self._on_tick()  # the tick may have been waiting for this decision
 
     def _on_controller_state(self, msg: ControllerState) -> None:
         if msg.uav_id != self._uav_id:
@@ -567,16 +587,23 @@ class TacticDecisionNode(Node):
     def _sense(self, stamp_ns: int, own: tuple[float, float, float]) -> None:
         """Sense the targets within the sensing radius; send the packets that are due."""
         for spec in self._cfg.targets:
-            sample = self._targets.get(spec.target_id)
-            # In lockstep a target sample of a later tick than this UAV's is not used yet.
-            sensed = (sample is not None
-                      and (sample.stamp_ns <= stamp_ns or not self._lockstep)
-                      and self._mission_s(sample.stamp_ns) >= spec.appear_s
-                      and horizontal_distance_m(sample.position_m, own)
-                      < self._cfg.sensing_radius_m)
-            if sample is None or not self._sender.due(spec.target_id, sensed,
-                                                      sample.stamp_ns * 1e-9):
-                continue
+            self._sense_target(spec, stamp_ns, own)
+
+    def _sense_target(self, spec: TargetSpec, stamp_ns: int,
+                      own: tuple[float, float, float]) -> None:
+        """
+        Sense one target at this UAV's odometry stamp ``stamp_ns``.
+
+        In lockstep only the target's sample of the same tick is used (the one that arrives
+        later is sensed on arrival); free-running, the newest sample.
+        """
+        sample = self._targets.get(spec.target_id)
+        if sample is None or (self._lockstep and sample.stamp_ns != stamp_ns):
+            return
+        sensed = (self._mission_s(sample.stamp_ns) >= spec.appear_s
+                  and horizontal_distance_m(sample.position_m, own)
+                  < self._cfg.sensing_radius_m)
+        if self._sender.due(spec.target_id, sensed, sample.stamp_ns * 1e-9):
             packet = self._sender.make(
                 spec.target_id, sample.stamp_ns, sample.position_m,
                 self._velocity[spec.target_id].velocity(), own, spec.threat, spec.importance)
@@ -591,8 +618,37 @@ class TacticDecisionNode(Node):
         tick = self._pending_tick_ns
         if tick is None or tick == self._answered_tick_ns:
             return
+        if not (self._peers_ready(tick) and self._targets_ready(tick)) \
+                and time.monotonic() - self._pending_since < self._cfg.lockstep_wait_s:
+            return  # retried on arrival of the input or the sim's re-publication
         if self._decide(tick):
             self._answered_tick_ns = tick
+
+    def _targets_ready(self, tick_ns: int) -> bool:
+        """Return whether every target seen since the previous decision tick has its t_k sample."""
+        period = self._decision_period_ns
+        for sample in self._targets.values():
+            if tick_ns - period - _TICK_TOLERANCE_NS <= sample.stamp_ns \
+                    < tick_ns - _TICK_TOLERANCE_NS:
+                return False
+        return True
+
+    def _peers_ready(self, tick_ns: int) -> bool:
+        """
+        Return whether every recently active peer's decision of the previous tick is in.
+
+        The sim publishes t_k only after every decision node answered t_(k-1), so a peer whose
+        newest decision is that of t_(k-2) has its t_(k-1) decision in flight: the capacity rule
+        waits for it, so that every node ranks on the same tick's data (lockstep determinism).
+        """
+        period = self._decision_period_ns
+        previous = tick_ns - period
+        for records in self._peers.values():
+            newest = max((r.stamp_ns for r in records if r.stamp_ns < tick_ns), default=None)
+            if newest is not None and previous - period - _TICK_TOLERANCE_NS <= newest \
+                    < previous - _TICK_TOLERANCE_NS:
+                return False
+        return True
 
     def _on_relatch_timer(self) -> None:
         if self._core is not None:
@@ -707,7 +763,10 @@ class TacticDecisionNode(Node):
             # The gate below uses the current distance. No previous decision on this target yet:
             # no claim this tick.
             last = self._last_decision
-            if last is not None and last.target_id == est.target_id:
+            if last is not None and last.target_id == est.target_id and (
+                    not self._lockstep
+                    or abs(tick_ns - self._decision_period_ns - last.stamp_ns)
+                    <= _TICK_TOLERANCE_NS):
                 rank_wish, rank_distance = last.wish, last.distance_m
             else:
                 rank_wish, rank_distance = False, math.nan
