@@ -16,7 +16,9 @@ UAVs), then ``/clock`` = t_k,
 and waits for a setpoint stamped exactly t_k from every controller and, on decision ticks, a
 TacticDecision stamped exactly t_k from every decision node; then it integrates to t_{k+1}
 with those setpoints held. While it waits it re-publishes the clock and the odometry of the
-UAVs whose answers are missing (the targets too when a decision is missing), after
+UAVs whose answers are missing (the targets too when a decision is missing; from the second
+re-publication of the same tick on, everything, since a node may be waiting for a peer's lost
+sample), after
 ``republish_period_s`` (10 ms) of wall time, or, on a graph whose ticks take longer, after 1.5
 times the slowest of the last 50 ticks (at most ``republish_max_s``): re-publishing a tick that
 is merely slow only loads every subscriber with duplicates.
@@ -219,6 +221,7 @@ class SimNode(Node):
         self._republish_ns = int(p('republish_period_s') * _NS)
         self._republish_max_ns = max(int(p('republish_max_s') * _NS), self._republish_ns)
         self._republish_after_ns = self._republish_ns
+        self._tick_republished = 0
         self._tick_walls: collections.deque[int] = collections.deque(maxlen=50)
         self._tick_wall_ns = int(_NS / self._config.inner_rate_hz)
         self._warn_ns = int(p('absent_warning_s') * _NS)
@@ -574,6 +577,7 @@ class SimNode(Node):
             return
         self._wait_ns = world.stamp_ns()
         self._wait_since_wall = self._last_pub_wall
+        self._tick_republished = 0
         if self._tick_walls:
             # Re-publish only once this tick is late for this graph: 1.5 x the slowest of the
             # last 50 ticks, at least republish_period_s, at most republish_max_s.
@@ -719,7 +723,10 @@ class SimNode(Node):
         if self._phase != 'running' or not self._lockstep:
             return
         if now - self._last_pub_wall >= self._republish_after_ns * 0.9:
-            self._publish_tick(again=True)
+            # The first re-publication of a tick sends only what is still waited for; if the
+            # tick stays stuck, everything (a peer's lost sample may be what a node waits for).
+            self._publish_tick(again=self._tick_republished == 0)
+            self._tick_republished += 1
             self._counters.count('republications')
             if now - self._wait_since_wall >= self._warn_ns:
                 self.get_logger().warning(

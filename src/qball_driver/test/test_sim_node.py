@@ -485,14 +485,7 @@ def test_an_absent_controller_freezes_time_and_a_new_one_resumes_it(
     republished = sim.counters.get('republications')
     h.spin_for(0.8)  # the controller of UAV3 never answers t_10: sim time is frozen
     assert sim.world.k == 10 and not sim.done
-    # Re-published every 10-250 ms (adapted to this graph's tick time), and only what is
-    # still waited for: UAV3's odometry and the clock.
-    assert sim.counters.get('republications') >= republished + 3
-    t10 = 10 * TICK_NS
-    assert recorder.stamps('/uav3/odom').count(t10) >= 4
-    assert recorder.stamps('/uav1/odom').count(t10) == 1
-    assert recorder.stamps('/target1/odom').count(t10) == 1
-    assert recorder.clock_ns().count(t10) >= 4
+    assert sim.counters.get('republications') >= republished + 3  # every 10-250 ms
     assert sim._absent() == ['setpoint of UAV 3 from /uav3/mpc_controller']
     assert failing.answered.count(10 * TICK_NS) == 1  # it saw the tick once; then duplicates
     h.executor.remove_node(failing.controller)
@@ -504,6 +497,14 @@ def test_an_absent_controller_freezes_time_and_a_new_one_resumes_it(
     assert h.spin_until(lambda: sim.done, 30.0)
     assert h.spin_until(lambda: respawned.answered[-1] == NS, 5.0)
     assert respawned.answered[0] == 10 * TICK_NS
+    # t_10 was re-published R times: the first time only what was still waited for (UAV3's
+    # odometry and the clock), then everything.
+    assert h.spin_until(lambda: recorder.has_all(NS), 5.0)
+    t10 = 10 * TICK_NS
+    sent = recorder.stamps('/uav3/odom').count(t10)
+    assert sent >= 4 and recorder.clock_ns().count(t10) == sent
+    assert recorder.stamps('/uav1/odom').count(t10) == sent - 1
+    assert recorder.stamps('/target1/odom').count(t10) == sent - 1
 
 
 def test_bad_setpoints_are_rejected_and_counted(harness: Harness, tmp_path: Path) -> None:
