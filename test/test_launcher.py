@@ -146,7 +146,16 @@ def test_lab_dry_run_builds_drivers_and_hil_emulators(tmp_path: Path) -> None:
     assert {n.fqn: n for n in plan.nodes}['/uav1/qball_driver'].param(
         'target_rigid_body_ids') == [10]
     gum = {n.fqn: n for n in plan.nodes}['/uav3/fake_gumstix']
-    assert gum.param('role') == 'server' and gum.param('uri') == 'tcpip://127.0.0.1:18003'
+    cmd = launcher.command_line(gum, plan.params_file)
+    assert '--ros-args' not in cmd  # an emulator, not a ROS node
+    args = ' '.join(cmd[1:])
+    assert '--uri tcpip://127.0.0.1:18003 --role server --rigid-body-id 3' in args
+    assert '--initial=-1.7,1.0,1.0' in args
+    motive = ' '.join(launcher.command_line(plan.nodes[0], plan.params_file)[1:])
+    assert '--body 1:uav1 --body 2:uav2 --body 3:uav3' in motive
+    assert '--target=10:0.0,0.0,0.0:0.0,0.0,0.0 --untracked 10' in motive
+    assert plan.hil_events == ((50.0, b'CTL track 10'),)
+    assert '/uav1/fake_gumstix' not in yaml.safe_load(plan.params_file.read_text())
     assert plan.publish_mission_start
     bad = tmp_path / 'badlab.yaml'
     bad.write_text(yaml.safe_dump({'format_version': 1, 'uavs': [{'id': 1, 'rigid_body_id': 1}]}))

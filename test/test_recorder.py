@@ -59,7 +59,12 @@ class Publisher:
         qos = {'/uav1/setpoint': ros_common.SETPOINT_QOS, '/uav2/tactic': ros_common.TACTIC_QOS,
                '/target_packets': ros_common.TARGET_PACKETS_QOS,
                '/diagnostics': ros_common.DIAGNOSTICS_QOS}
-        self.pubs = {t: self.node.create_publisher(m, t, qos[t]) for t, m in self.types.items()}
+        # The profiles of ros_common with a deep history: a reliable KEEP_LAST 1 writer may
+        # overwrite a sample that a busy reader has not acknowledged yet; this tests the recorder.
+        from rclpy.qos import QoSProfile
+        deep = {t: QoSProfile(depth=500, reliability=q.reliability, durability=q.durability,
+                              history=q.history) for t, q in qos.items()}
+        self.pubs = {t: self.node.create_publisher(m, t, deep[t]) for t, m in self.types.items()}
 
     def matched(self) -> bool:
         self.executor.spin_once(timeout_sec=0.02)
@@ -75,7 +80,7 @@ class Publisher:
                 msg.fuzzy_output = math.nan
                 msg.distance_m = float(k)
             elif topic == '/target_packets':
-                msg.seq = k
+                msg.seq = max(k, 0)
             pub.publish(msg)
         self.executor.spin_once(timeout_sec=0.01)
 
@@ -107,12 +112,31 @@ def test_recorder_writes_a_bag_that_reads_back_completely(tmp_path: Path) -> Non
     pub = Publisher()
     try:
         wait_for(pub.matched, 30.0, 'the recorder to subscribe')
+
+        def closed_counts() -> dict[str, int]:
+            pub.executor.spin_once(timeout_sec=0.01)
+            info = yaml.safe_load((bag / 'metadata.yaml').read_text())
+            return {t['topic_metadata']['name']: t['message_count'] for t in
+                    info['rosbag2_bagfile_information']['topics_with_message_count']}
+
+        # Warm-up: seq -1 until the recorder has one of every topic in a closed file, so every
+        # writer is matched on the recorder's side too (discovery is not symmetric).
+        def warm() -> bool:
+            pub.publish(-1)
+            return all(closed_counts().get(t, 0) >= 1 for t in pub.types)
+        wait_for(warm, 60.0, 'the recorder to record every topic', period_s=0.05)
+        before = closed_counts()
         for k in range(N_MESSAGES):
             pub.publish(k)
-        # every reliable message delivered and written: wait on the recorder's closed files
-        wait_for(lambda: len(yaml.safe_load((bag / 'metadata.yaml').read_text())[
-            'rosbag2_bagfile_information']['relative_file_paths']) >= 2, 30.0, 'two splits')
-        pub.executor.spin_once(timeout_sec=0.5)
+
+        # Then tail markers (-2) until one of every topic is in a closed file: delivery is in
+        # order per writer, so the whole burst is recorded and closed before them.
+        def tail_closed() -> bool:
+            pub.publish(-2)
+            _, _, got = read_back(bag)
+            return (any(m.point.x == -2.0 for m in got.get('/uav1/setpoint', []))
+                    and any(m.distance_m == -2.0 for m in got.get('/uav2/tactic', [])))
+        wait_for(tail_closed, 60.0, 'the burst in closed files', period_s=0.1)
         os.killpg(rec.pid, signal.SIGINT)
         assert rec.wait(timeout=20) == 0, (tmp_path / 'recorder.log').read_text()
     finally:
@@ -121,8 +145,13 @@ def test_recorder_writes_a_bag_that_reads_back_completely(tmp_path: Path) -> Non
     meta, read, msgs = read_back(bag)
     assert meta == read | {t: 0 for t in meta if t not in read}
     for topic in pub.types:
-        assert read[topic] == N_MESSAGES, (topic, read)
-    assert [m.point.x for m in msgs['/uav1/setpoint']] == [float(k) for k in range(N_MESSAGES)]
+        assert read[topic] >= before[topic] + N_MESSAGES, (topic, read)
+    # every message of the burst, once, in order (the warm-up ones carry -1)
+    xs = [m.point.x for m in msgs['/uav1/setpoint'] if m.point.x >= 0.0]
+    assert xs == [float(k) for k in range(N_MESSAGES)]
+    ds = [m.distance_m for m in msgs['/uav2/tactic'] if m.distance_m >= 0.0]
+    assert ds == [float(k) for k in range(N_MESSAGES)]
+    assert len(msgs['/target_packets']) == read['/target_packets']
     assert math.isnan(msgs['/uav2/tactic'][0].fuzzy_output)
     names = {t.name for t in contract_topics((1, 2), (1,))}
     assert set(meta) == names
