@@ -16,6 +16,8 @@
     landed_altitude_m: 0.1
     max_future_stamp_s: 0.05       # lockstep: odom t_k may arrive one tick before /clock = t_k
     max_stamp_age_s: 1.0
+    arena_margin_m: 10.0
+    max_odom_speed_mps: 20.0
     max_setpoint_speed_mps: 4.0    # last-resort limit, 0.4 m per 0.1 s (S6: 0.5 m per 0.1 s)
     max_solver_failures: 8         # 4 s at 0.5 s per MPC tick (the horizon)
     start_wait_s: 2.0

@@ -18,6 +18,8 @@
     landed_altitude_m: 0.1         # rigid-body origin a few cm above the floor when landed
     max_future_stamp_s: 0.1        # driver and controller may run on machines with slightly skewed clocks
     max_stamp_age_s: 1.0
+    arena_margin_m: 1.0            # the lab's mocap volume: a pose 1 m outside the arena is a glitch
+    max_odom_speed_mps: 5.0
     max_setpoint_speed_mps: 2.0    # 0.2 m per 0.1 s: a tighter last-resort limit in a 5 x 3 m arena
     max_solver_failures: 4         # 2 s of failed MPC ticks, then hold
     start_wait_s: 2.0

@@ -478,7 +478,8 @@ def test_bad_odometry_rejected_and_counted(graph: Graph) -> None:
            'child_frame_id': lambda m: setattr(m, 'child_frame_id', 'uav9/base_link'),
            'stamp_future': lambda m: setattr(m.header, 'stamp', _time(s.t_ns + 5 * 10**9)),
            'stamp_too_old': lambda m: setattr(m.header, 'stamp', _time(s.t_ns - 14 * 10**8)),
-           'bad_quaternion': lambda m: setattr(m.pose.pose.orientation, 'w', 0.5)}
+           'bad_quaternion': lambda m: setattr(m.pose.pose.orientation, 'w', 0.5),
+           'implausible': lambda m: setattr(m.pose.pose.position, 'y', 1e6)}
     node = graph.controller
     name = node.get_fully_qualified_name()
     for cause, spoil in bad.items():

@@ -22,7 +22,6 @@ import math
 import os
 from pathlib import Path
 import sys
-import time
 
 from geometry_msgs.msg import PointStamped
 from nav_msgs.msg import Odometry
@@ -195,6 +194,11 @@ class MpcControllerNode(Node):
         self._use_sim_time = use_sim_time
         box = scenario.setpoint_box
         self._box = (box.x_m, box.y_m, box.z_m)
+        margin = p['arena_margin_m']
+        arena = scenario.arena
+        self._plausible_box = tuple((lo - margin, hi + margin)
+                                    for lo, hi in (arena.x_m, arena.y_m, arena.z_m))
+        self._max_odom_speed_sq = p['max_odom_speed_mps'] ** 2
         self._floor_z_m = box.z_m[0]
         self._child_frame = f'uav{self._uav_id}/base_link'
         self._peer_ids = tuple(i for i in scenario.uav_ids if i != self._uav_id)
@@ -212,7 +216,6 @@ class MpcControllerNode(Node):
         self._last_mpc_index = -1
         self._mode = -1
         self._reason = -1
-        self._detail = ''
         self._prestart_sp: tuple[float, float, float] | None = None
         self._last_sp: tuple[float, float, float] | None = None
         self._last_sp_ns = 0
@@ -227,11 +230,9 @@ class MpcControllerNode(Node):
         self._solver_failures = 0
         self._solver_hold = False
         self._out = None
-        self._start_steady = time.monotonic()
         self._start_waited = False
         self._peer_subs: dict[int, object] = {}
         self._peer_unneeded: dict[int, int] = {}
-        self._max_clock_ns = 0
 
         # ---- entities
         self._counters = DiagnosticCounters(self, hardware_id=f'uav{self._uav_id}')
@@ -322,6 +323,10 @@ class MpcControllerNode(Node):
              'own clock [s]', 0.0, 100.0, ''),
             ('max_stamp_age_s', 1.0, 'Reject messages stamped more than this behind the own '
              'clock [s]', 0.01, 1000.0, ''),
+            ('arena_margin_m', 10.0, 'Reject odometry (cause implausible) farther than this '
+             'outside the scenario arena [m]', 0.0, 1e6, ''),
+            ('max_odom_speed_mps', 20.0, 'Reject odometry (cause implausible) faster than this '
+             '[m/s]', 0.1, 1e6, ''),
             ('max_setpoint_speed_mps', 4.0, 'Last-resort rate limit of the published setpoint '
              '(S6 allows 0.5 m per 0.1 s) [m/s]', 0.01, 100.0, ''),
             ('max_solver_failures', 8, 'Consecutive failed MPC ticks before MODE_FAILSAFE '
@@ -352,6 +357,17 @@ class MpcControllerNode(Node):
         return values
 
     # ------------------------------------------------------------------ callbacks (cache only)
+    def _plausibility_fault(self, fields: conversions.OdomFields) -> str:
+        """Return 'implausible' for a position far outside the arena or an absurd speed."""
+        x, y, z = fields.position
+        vx, vy, vz = fields.linear
+        (xlo, xhi), (ylo, yhi), (zlo, zhi) = self._plausible_box
+        if not (xlo <= x <= xhi and ylo <= y <= yhi and zlo <= z <= zhi):
+            return 'implausible'
+        if vx * vx + vy * vy + vz * vz > self._max_odom_speed_sq:
+            return 'implausible'
+        return ''
+
     def _stamp_fault(self, stamp_ns: int) -> str:
         now_ns = self.get_clock().now().nanoseconds
         if self._use_sim_time and now_ns == 0:
@@ -372,7 +388,7 @@ class MpcControllerNode(Node):
         stamp_ns = fields.stamp_ns
         fault = conversions.odometry_fields_fault(fields, self._child_frame)
         if not fault:
-            fault = self._stamp_fault(stamp_ns)
+            fault = self._plausibility_fault(fields) or self._stamp_fault(stamp_ns)
         own = self._own
         if not fault and own is not None and stamp_ns <= own.stamp_ns:
             if stamp_ns == own.stamp_ns:
@@ -400,7 +416,7 @@ class MpcControllerNode(Node):
         stamp_ns = fields.stamp_ns
         fault = conversions.odometry_fields_fault(fields, f'uav{peer}/base_link')
         if not fault:
-            fault = self._stamp_fault(stamp_ns)
+            fault = self._plausibility_fault(fields) or self._stamp_fault(stamp_ns)
         last = self._peer_odom.get(peer)
         if not fault and last is not None and stamp_ns <= last.stamp_ns:
             if stamp_ns == last.stamp_ns:
