@@ -142,7 +142,14 @@ def _fig_cost(run: RunData, path: Path) -> None:
 def _fig_separation(run: RunData, path: Path, axis: str, number: int) -> None:
     fig, ax = plt.subplots(figsize=(8, 3.5))
     ids = sorted(run.odom)
-    for i, j in zip(ids[:-1], ids[1:]):
+    pairs = list(zip(ids[:-1], ids[1:]))
+    for c in run.scenario.criteria:  # the formation criterion's pairs (the lab's star)
+        if c.param('pairs'):
+            pairs = [(int(a), int(b)) for a, b in c.param('pairs')]
+            break
+    for i, j in pairs:
+        if i not in run.odom or j not in run.odom:
+            continue
         si, sj = run.odom[i], run.odom[j]
         if not len(si['t']) or not len(sj['t']):
             continue
@@ -157,8 +164,7 @@ def _fig_separation(run: RunData, path: Path, axis: str, number: int) -> None:
     ax.set_ylabel(f'separation in {axis} [m]')
     ax.grid(True, alpha=0.3)
     ax.legend(loc='best', fontsize=8)
-    ax.set_title(f'Fig. {number}: separations in {axis} of neighbouring UAVs '
-                 '(dashed: slot offsets)')
+    ax.set_title(f'Fig. {number}: separations in {axis} (dashed: slot offsets)')
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
