@@ -323,12 +323,17 @@ def test_mission_modes_peers_restart_and_stale_odometry(graph: Graph) -> None:
     # Formation: UAV2 follows UAV1 (its chain predecessor) and subscribes to its odometry only.
     graph.run_until(1.5)
     assert s.odom_pubs[1].get_subscription_count() == 1, 'no /uav1/odom subscription in formation'
+    topics = {sub.topic_name for sub in graph.controller.subscriptions}
+    assert {t for t in topics if t.endswith('/odom')} == {'/uav1/odom', '/uav2/odom'}
+    assert {'/uav1/tactic', '/uav2/tactic'} <= topics and '/target_packets' not in topics
     # Through the switch at 2 s and the 1 s blend into the encirclement.
     graph.run_until(4.0)
     modes = _modes(s.states)
     assert modes[:4] == [ControllerState.MODE_HOVER, ControllerState.MODE_FORMATION,
                          ControllerState.MODE_BLENDING, ControllerState.MODE_ENCIRCLEMENT], modes
     assert s.odom_pubs[1].get_subscription_count() == 0, 'still subscribed to /uav1/odom'
+    topics = {sub.topic_name for sub in graph.controller.subscriptions}
+    assert {t for t in topics if t.endswith('/odom')} == {'/uav2/odom'}
     # The forced solver failures (the 4th and 5th MPC ticks, t = 1.5 s and 2.0 s) are transient.
     failed = [m for m in s.states if m.reason == ControllerState.REASON_SOLVER_FAILED]
     assert failed and all(m.mode == ControllerState.MODE_FORMATION and not m.solver_ok
