@@ -318,7 +318,8 @@ class MpcControllerNode(Node):
             ('emergency_descent_mps', 0.3, 'Descent rate of the setpoint after /emergency_stop '
              '[m/s]', 0.01, 5.0, ''),
             ('landed_altitude_m', 0.1, 'Landed once the setpoint is on the floor of the setpoint '
-             'box and the measured altitude is below this [m]', 0.0, 10.0, ''),
+             'box and the measured altitude is at most this above that floor [m]', 0.0, 10.0,
+             ''),
             ('max_future_stamp_s', 0.05, 'Reject messages stamped more than this ahead of the '
              'own clock [s]', 0.0, 100.0, ''),
             ('max_stamp_age_s', 1.0, 'Reject messages stamped more than this behind the own '
@@ -603,7 +604,7 @@ class MpcControllerNode(Node):
                 mode, reason, detail = MODE_FAILSAFE, REASON_EMERGENCY_STOP, 'emergency stop'
             else:
                 if (not self._landed and z <= self._floor_z_m and not stale
-                        and own.z <= self._landed_altitude_m):
+                        and own.z <= self._floor_z_m + self._landed_altitude_m):
                     self._landed = True
                 if self._landed:
                     mode, reason, detail = MODE_FAILSAFE, REASON_LANDED, 'landed'
