@@ -94,9 +94,9 @@ def record_steps() -> tuple[list, list]:
         mission = mission_fn()
         loop = ClosedLoop(MODEL, CONFIG, mission, init, targets, ScriptedSwitch(enc),
                           SimConfig(duration))
-        for core in loop.cores.values():
-            _wrap(core.formation_mpc, formation_steps, name)
-            _wrap(core.encirclement_mpc, encirclement_steps, name)
+        for uav, core in loop.cores.items():
+            _wrap(core.formation_mpc, formation_steps, f'{name}/uav{uav}')
+            _wrap(core.encirclement_mpc, encirclement_steps, f'{name}/uav{uav}')
         loop.run()
     return formation_steps, encirclement_steps
 
@@ -307,19 +307,25 @@ class QuietStdout:
         os.close(self._null)
 
 
-def formation_methods(box: tuple) -> dict:
-    daqp_mpc = make_formation_project('daqp')
-    osqp_mpc = make_formation_project('osqp')
+def formation_methods(box: tuple, tags: set) -> dict:
+    """
+    Return the timed callables; the project's QPs keep one instance per recorded controller.
+
+    Each controller's steps keep their own warm start and separation rows, as in the node graph;
+    cvxpy (whose compile takes about a second) uses one problem for every step.
+    """
+    daqp_mpc = {tag: make_formation_project('daqp') for tag in tags}
+    osqp_mpc = {tag: make_formation_project('osqp') for tag in tags}
     cvx = FormationCvxpy(box)
-    floor = np.random.default_rng(0).standard_normal((16, 44))
-    theta = np.zeros(44)
+    floor = np.random.default_rng(0).standard_normal((16, 39))
+    theta = np.zeros(39)
 
     def daqp_fn(step):
-        sol = daqp_mpc.solve(*step[1])
+        sol = daqp_mpc[step[0]].solve(*step[1])
         return sol.input_m, sol.qp.solver_time_us
 
     def osqp_fn(step):
-        sol = osqp_mpc.solve(*step[1])
+        sol = osqp_mpc[step[0]].solve(*step[1])
         return sol.input_m, sol.qp.solver_time_us
 
     def cvx_fn(step):
@@ -331,19 +337,20 @@ def formation_methods(box: tuple) -> dict:
     return {'daqp': daqp_fn, 'osqp': osqp_fn, 'cvxpy': cvx_fn, 'closed_form': floor_fn}
 
 
-def encirclement_methods() -> dict:
-    daqp_mpc = make_encirclement_project('daqp')
-    osqp_mpc = make_encirclement_project('osqp')
+def encirclement_methods(tags: set) -> dict:
+    """Return the timed callables (one project QP instance per recorded controller)."""
+    daqp_mpc = {tag: make_encirclement_project('daqp') for tag in tags}
+    osqp_mpc = {tag: make_encirclement_project('osqp') for tag in tags}
     cvx = EncirclementCvxpy()
-    floor = np.random.default_rng(0).standard_normal((16, 10))
-    theta = np.zeros(10)
+    floor = np.random.default_rng(0).standard_normal((16, 13))
+    theta = np.zeros(13)
 
     def daqp_fn(step):
-        sol = daqp_mpc.solve(*step[1], **step[2])
+        sol = daqp_mpc[step[0]].solve(*step[1], **step[2])
         return sol.input_u, sol.qp.solver_time_us
 
     def osqp_fn(step):
-        sol = osqp_mpc.solve(*step[1], **step[2])
+        sol = osqp_mpc[step[0]].solve(*step[1], **step[2])
         return sol.input_u, sol.qp.solver_time_us
 
     def cvx_fn(step):
@@ -453,12 +460,16 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     # The lab steps use the lab box; cvxpy is built per box, so time the sim-box steps only for
     # the formation (the box enters the constraint vectors, not the structure).
-    formation_steps = [s for s in formation_steps if s[0] != 'lab'][:max(args.steps, 2000)]
+    formation_steps = [s for s in formation_steps
+                       if not s[0].startswith('lab/')][:max(args.steps, 2000)]
     encirclement_steps = encirclement_steps[:max(args.steps, 2000)]
     load_start = os.getloadavg()
-    # Warm-up (not timed): one pass of 200 steps of every method.
-    problems = {'formation': (formation_steps, formation_methods((SIM_BOX[0], SIM_BOX[1]))),
-                'encirclement': (encirclement_steps, encirclement_methods())}
+    # Warm-up (not timed): 200 steps of every method; the timed rounds start again at step 0.
+    problems = {
+        'formation': (formation_steps, formation_methods(
+            (SIM_BOX[0], SIM_BOX[1]), {s[0] for s in formation_steps})),
+        'encirclement': (encirclement_steps, encirclement_methods(
+            {s[0] for s in encirclement_steps}))}
     results = {}
     ok = True
     for problem, (steps, methods) in problems.items():
@@ -529,8 +540,9 @@ def main(argv: list[str] | None = None) -> int:
                                'the compute of the step when other processes share the cores',
                      'agreement_tol': AGREE_TOL,
                      'note': 'QP inputs recorded from closed-loop runs (DAQP in the loop), '
-                             'replayed in order through every method; formation steps of the '
-                             'lab scenario excluded from the replay (different box)'},
+                             'replayed in order through every method (one project QP instance '
+                             'per recorded controller, one cvxpy problem for all); formation '
+                             'steps of the lab scenario excluded (different box)'},
         'results': results,
         'per_tick_scaling': scaling,
         'targets': targets,

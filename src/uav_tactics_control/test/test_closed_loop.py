@@ -375,3 +375,14 @@ def test_restart_mid_encirclement_no_jump() -> None:
     assert np.max(np.abs(r[t >= 140.0] - 1.0)) <= 0.05
     assert np.max(np.abs(pair_distance(traj, 2, 3)[t >= 140.0] - 1.7)) <= 0.05
     assert_safe(traj, SIM_BOX)
+
+
+def test_mpc_rate_logging_gives_the_same_run() -> None:
+    full = simulate(MODEL, CONFIG, sim_mission(), SIM_INIT, [TargetSpec((20.0, 2.0))],
+                    ScriptedSwitch([1]), SimConfig(90.0))
+    lean = simulate(MODEL, CONFIG, sim_mission(), SIM_INIT, [TargetSpec((20.0, 2.0))],
+                    ScriptedSwitch([1]), SimConfig(90.0, log_inner=False))
+    np.testing.assert_array_equal(lean.t_s, lean.t_mpc_s)
+    np.testing.assert_allclose(lean.positions_m, full.positions_m[::25], atol=1e-12)
+    np.testing.assert_allclose(lean.cost, full.cost, atol=1e-12, equal_nan=True)
+    assert lean.switch_times_s == full.switch_times_s

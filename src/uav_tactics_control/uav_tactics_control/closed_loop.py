@@ -67,6 +67,9 @@ class SimConfig:
         Correlation time of the disturbance [s].
     seed : int
         Seed of ``numpy.random.default_rng``.
+    log_inner : bool
+        Log the inner-loop rate arrays at every inner tick (True) or only at the MPC ticks (False:
+        faster, for training; ``Trajectory.t_s`` then equals ``t_mpc_s``).
 
     """
 
@@ -77,6 +80,7 @@ class SimConfig:
     disturbance_accel_mps2: float = 0.0
     disturbance_tau_s: float = 2.0
     seed: int = 0
+    log_inner: bool = True
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.duration_s) and self.duration_s > 0.0):
@@ -362,13 +366,16 @@ class ClosedLoop:
         tv = np.array([t.velocity_mps for t in self.targets], dtype=float).reshape(n_t, 2)
         appears = np.array([t.appears_s for t in self.targets], dtype=float)
         # Logs.
-        positions = np.zeros((k_total, n, 2))
-        velocities = np.zeros((k_total, n, 2))
-        altitudes = np.zeros((k_total, n))
-        setpoints = np.zeros((k_total, n, 3))
-        modes = np.zeros((k_total, n), dtype=np.int8)
-        blend = np.zeros((k_total, n))
-        target_log = np.zeros((k_total, n_t, 2))
+        k_log = k_total if sim.log_inner else k_mpc
+        every = 1 if sim.log_inner else self._mpc_every
+        positions = np.zeros((k_log, n, 2))
+        velocities = np.zeros((k_log, n, 2))
+        altitudes = np.zeros((k_log, n))
+        setpoints = np.zeros((k_log, n, 3))
+        modes = np.zeros((k_log, n), dtype=np.int8)
+        blend = np.zeros((k_log, n))
+        target_log = np.zeros((k_log, n_t, 2))
+        t_log = np.zeros(k_log)
         mpc_t = np.zeros(k_mpc)
         nan_block = np.full((k_mpc, n), np.nan)
         cost, radius, omega = nan_block.copy(), nan_block.copy(), nan_block.copy()
@@ -443,6 +450,8 @@ class ClosedLoop:
                     tactic_log[j, row] = tactics[uav].tactic
                 mpc_t[j] = t
                 j += 1
+            logging = k % every == 0
+            kl = k // every
             for row in range(n):
                 core = cores[row]
                 m_r = meas[row]
@@ -450,14 +459,17 @@ class ClosedLoop:
                 inputs[row, 0] = sp[0]
                 inputs[row, 1] = sp[1]
                 z_d[row] = sp[2]
-                setpoints[k, row] = sp
-                mode = core.mode_at(t)
-                modes[k, row] = -1 if mode is None else mode
-                blend[k, row] = core.blend_at(t)
-            positions[k] = state[:, :2]
-            velocities[k] = state[:, 2:]
-            altitudes[k] = self.altitude
-            target_log[k] = t0 + tv * t
+                if logging:
+                    setpoints[kl, row] = sp
+                    mode = core.mode_at(t)
+                    modes[kl, row] = -1 if mode is None else mode
+                    blend[kl, row] = core.blend_at(t)
+            if logging:
+                t_log[kl] = t
+                positions[kl] = state[:, :2]
+                velocities[kl] = state[:, 2:]
+                altitudes[kl] = self.altitude
+                target_log[kl] = t0 + tv * t
             for sub in range(sim.plant_substeps):
                 if dist is not None:
                     accel *= decay
@@ -468,7 +480,7 @@ class ClosedLoop:
                 state, buf = buf, state
             self.altitude = plant.step_altitude(self.altitude, z_d, dt)  # type: ignore[assignment]
         self.state = state
-        return Trajectory(ids, np.arange(k_total) * dt, positions, velocities, altitudes,
+        return Trajectory(ids, t_log, positions, velocities, altitudes,
                           setpoints, modes, blend, target_log, mpc_t[:j], cost[:j], radius[:j],
                           omega[:j], lead[:j], lag[:j], sep[:j], ok_log[:j], solve_us[:j],
                           mpc_modes[:j], enc_count[:j], tactic_log[:j], switch_times)

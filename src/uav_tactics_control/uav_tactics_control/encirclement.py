@@ -386,7 +386,7 @@ class EncirclementMpc:
         result = qp.solve()
         if result.ok:
             cost = result.objective + constant
-            return EncirclementSolution(result, result.z[:n_u].reshape(-1, 2).copy(),
+            return EncirclementSolution(result, result.z[:n_u].reshape(-1, 2),
                                         cost if cost > 0.0 else 0.0)
         return EncirclementSolution(result, np.tile(np.asarray(u_prev, dtype=float),
                                                     (self.horizon, 1)), math.nan)

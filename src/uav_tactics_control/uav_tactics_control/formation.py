@@ -80,12 +80,14 @@ class FormationSolution:
 
     def __init__(self, qp: QpResult, du: FloatArray | None, u_prev_m: FloatArray,
                  cost: float) -> None:
+        # ``du`` is the solver's fresh solution array (DAQP and OSQP return a new one per solve)
+        # and ``u_prev_m`` is never mutated by the core: no copies on the hot path.
         self.qp = qp
         self.cost = cost
-        self._u_prev = np.array(u_prev_m, dtype=float)
+        self._u_prev = u_prev_m
         self._du = du
         self._plan: FloatArray | None = None
-        self.input_m = self._u_prev + du[0:2] if du is not None else self._u_prev.copy()
+        self.input_m = u_prev_m + du[0:2] if du is not None else np.array(u_prev_m, dtype=float)
 
     @property
     def plan_m(self) -> FloatArray:
@@ -94,7 +96,8 @@ class FormationSolution:
             if self._du is None:
                 self._plan = np.tile(self._u_prev, (1, 1))
             else:
-                self._plan = np.cumsum(self._du.reshape(-1, 2), axis=0) + self._u_prev
+                n_u = 2 * (len(self._du) // 3)
+                self._plan = np.cumsum(self._du[:n_u].reshape(-1, 2), axis=0) + self._u_prev
         return self._plan
 
 
@@ -209,7 +212,10 @@ class FormationMpc:
         a[6 * m:10 * m, n_u:] = slack_of_speed
         mask = a != 0.0
         self._sep_row0 = 10 * m
-        self._pos_s = pos_s
+        self._pos_sx = pos_s[0::2].copy()  # (M, 2M) forced x positions
+        self._pos_sy = pos_s[1::2].copy()
+        self._steps = np.arange(1, m + 1) * dt_s
+        self._normals: list[tuple[float, float] | None] = [None] * max_separation_peers
         for peer in range(max_separation_peers):
             rows = slice(10 * m + peer * m, 10 * m + (peer + 1) * m)
             a[rows, n_u:] = np.eye(m)
@@ -284,37 +290,51 @@ class FormationMpc:
         result = qp.solve()
         if result.ok:
             cost = result.objective + constant
-            return FormationSolution(result, result.z[:n_u].copy(), u_prev_m,
+            return FormationSolution(result, result.z, u_prev_m,
                                      cost if cost > 0.0 else 0.0)
         return FormationSolution(result, None, u_prev_m, float('nan'))
 
     def _set_separation(self, encirclers: list[tuple[FloatArray, FloatArray]],
                         pos_free: FloatArray, own_state: FloatArray) -> None:
+        # Half-plane n . (p_i(l) - p_e(l)) >= d with n the unit vector from the encircler to us.
+        # Any unit n makes it a sufficient condition for |p_i - p_e| >= d, so the rows (the QP
+        # matrix) are re-linearised only when n has turned by more than ~11 deg (or a peer
+        # appears/leaves); the bounds follow every tick.
         m = self.horizon
         n = self._n
         n_u = self._n_u
         qp = self._qp
         a = self._a
-        own = own_state[0:2]
+        changed = False
+        free = pos_free.reshape(m, 2)
         for peer in range(self.max_peers):
             row0 = self._sep_row0 + peer * m
+            lower = qp.lower[n + row0:n + row0 + m]
             if peer < len(encirclers):
                 pos, vel = encirclers[peer]
-                pos = np.asarray(pos, dtype=float)
-                vel = np.zeros(2) if vel is None else np.asarray(vel, dtype=float)
-                # Linearise about the current geometry: the normal points from the encircler to us.
-                delta = own - pos
-                dist = math.hypot(delta[0], delta[1])
-                normal = delta / dist if dist > 1e-6 else np.array([1.0, 0.0])
-                steps = np.arange(1, m + 1) * self.dt_s
-                peer_traj = pos[None, :] + steps[:, None] * vel[None, :]
-                free = pos_free.reshape(m, 2)
-                a[row0:row0 + m, :n_u] = np.einsum('j,ljk->lk', normal,
-                                                   self._pos_s.reshape(m, 2, n_u))
-                qp.lower[n + row0:n + row0 + m] = (self.separation_m
-                                                   + (peer_traj - free) @ normal)
-            else:
+                px, py = float(pos[0]), float(pos[1])
+                vx, vy = (0.0, 0.0) if vel is None else (float(vel[0]), float(vel[1]))
+                dx = float(own_state[0]) - px
+                dy = float(own_state[1]) - py
+                dist = math.hypot(dx, dy)
+                nx, ny = (dx / dist, dy / dist) if dist > 1e-6 else (1.0, 0.0)
+                old = self._normals[peer]
+                if old is None or nx * old[0] + ny * old[1] < 0.98:
+                    self._normals[peer] = (nx, ny)
+                    a[row0:row0 + m, :n_u] = nx * self._pos_sx + ny * self._pos_sy
+                    changed = True
+                else:
+                    nx, ny = old
+                # bound: d + n . (p_e(l) - p_free(l)), p_e(l) = p_e + l dt v_e
+                np.multiply(self._steps, nx * vx + ny * vy, out=lower)
+                lower += self.separation_m + nx * px + ny * py
+                lower -= free[:, 0] * nx
+                lower -= free[:, 1] * ny
+            elif self._normals[peer] is not None:
+                self._normals[peer] = None
                 a[row0:row0 + m, :n_u] = 0.0
-                qp.lower[n + row0:n + row0 + m] = -np.inf
-        qp.update_constraints(a)
+                lower[:] = -np.inf
+                changed = True
+        if changed:
+            qp.update_constraints(a)
         self._sep_active = len(encirclers)

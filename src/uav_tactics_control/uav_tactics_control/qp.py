@@ -135,7 +135,8 @@ class DenseQp:
             (m, n) new A.
 
         """
-        self.constraints[...] = constraints
+        if constraints is not self.constraints:
+            self.constraints[...] = constraints
         if self.solver == 'daqp':
             # A new matrix invalidates the warm-start active set (DAQP 0.11 can return a wrong,
             # NaN-valued solution when the rows of an active constraint change): start cold.
