@@ -94,6 +94,21 @@ def test_terminal_transition_does_not_bootstrap():
     assert td[0] == pytest.approx(0.9 * 5.0 - 0.0)
 
 
+def test_latched_next_state_bootstraps_with_the_encirclement_value():
+    q = np.zeros((N_RULES, 2))
+    q[0] = (10.0, 4.0)  # formation looks better at x', but a latched UAV cannot take it
+    learner = FuzzyQLearner(LearningFactors(alpha_q=1.0, gamma_q=0.5), np.random.default_rng(0),
+                            q_table=q)
+    phi = firing_strengths(0.1, 0.1, 3.0)  # rule 0 only
+    ones = np.ones(N_RULES, dtype=int)
+    td = learner.update(phi, ones, np.array([1.0]), phi, next_latched=np.array([True]))
+    assert td[0] == pytest.approx(1.0 + 0.5 * 4.0 - 4.0)
+    assert learner.q[0, 1] == pytest.approx(3.0)
+    # Not latched: Q* uses the max, formation's 10.
+    td = learner.update(phi, ones, np.array([1.0]), phi)
+    assert td[0] == pytest.approx(1.0 + 0.5 * 10.0 - 3.0)
+
+
 def test_epsilon_greedy_selection():
     q = np.zeros((N_RULES, 2))
     q[:20, 1] = 1.0  # rules 0..19 prefer 1, 20..24 prefer 0, 25..44 tie

@@ -15,6 +15,8 @@ Choices where SPEC leaves one (simplest sound ones):
 
 * the transitions of one decision step (all UAVs of all missions of a batch) are applied one after
   the other, each with the table as left by the previous one (as if the UAVs updated in turn);
+* a UAV latched in ENCIRCLEMENT (SPEC §9; not in the paper) can no longer choose formation, so
+  a transition into a latched state bootstraps with sum_l phi'_l q(l, 1) instead of Q* (24);
 * the step on which a UAV is damaged is terminal (Q*(x') = 0): a damaged UAV earns 0 for the rest
   of the epoch, so its value is 0, and it generates no further updates (SPEC §6.2). A time-limit
   truncation bootstraps with Q* as usual;
@@ -286,7 +288,8 @@ class FuzzyQLearner:
 
     def update(self, phi: npt.ArrayLike, actions: npt.ArrayLike, reward: npt.ArrayLike,
                phi_next: npt.ArrayLike, terminal: npt.ArrayLike | None = None,
-               alpha_q: float | None = None) -> npt.NDArray[np.float64]:
+               alpha_q: float | None = None,
+               next_latched: npt.ArrayLike | None = None) -> npt.NDArray[np.float64]:
         """
         Apply (23)-(26) to a batch of transitions, one after the other.
 
@@ -305,6 +308,10 @@ class FuzzyQLearner:
             Shape (n,) bool: no bootstrap (Q*(x_{t+1}) = 0), e.g. the step that damaged the UAV.
         alpha_q
             Learning rate of this update (default: ``factors.alpha_q``).
+        next_latched
+            Shape (n,) bool: the UAV is latched in ENCIRCLEMENT at x_{t+1}, so its continuation
+            value is that of the only action left, sum_l phi'_l q(l, 1), instead of Q*(x_{t+1})
+            (the max would credit a latched UAV with a formation value it cannot obtain).
 
         Returns
         -------
@@ -323,6 +330,8 @@ class FuzzyQLearner:
             raise ValueError(f'reward must have shape ({n},); got {r.shape}')
         term = (np.zeros(n, dtype=bool) if terminal is None
                 else np.broadcast_to(np.asarray(terminal, dtype=bool), (n,)))
+        forced = (np.zeros(n, dtype=bool) if next_latched is None
+                  else np.broadcast_to(np.asarray(next_latched, dtype=bool), (n,)))
         alpha = self.factors.alpha_q if alpha_q is None else alpha_q
         gamma = self.factors.gamma_q
         q = self.q
@@ -332,7 +341,12 @@ class FuzzyQLearner:
             p = phi[i]
             act = a[i]
             q_x = p @ q[rules, act]  # (23)
-            nxt = 0.0 if term[i] else phi_n[i] @ q.max(axis=1)  # (24)
+            if term[i]:
+                nxt = 0.0
+            elif forced[i]:
+                nxt = phi_n[i] @ q[:, 1]  # latched: ENCIRCLEMENT is the only action left
+            else:
+                nxt = phi_n[i] @ q.max(axis=1)  # (24)
             e = r[i] + gamma * nxt - q_x  # (25)
             q[rules, act] += alpha * e * p  # (26): only the chosen action of each rule
             td[i] = e

@@ -35,6 +35,14 @@ Choices where SPEC leaves one (simplest sound ones, stated here once):
   (the Q-values of encircling are learned from what encircling yields, those of formation from
   what formation yields; without this, a latched UAV's "formation" actions would earn 0 and
   inflate every near rule's encirclement preference);
+* transitions into a latched state bootstrap with the value of ENCIRCLEMENT, the only action
+  left (``next_latched``, see fql);
+* counterfactual transitions (an addition to Algorithm 1): outside the switch gate a UAV in
+  FORMATION keeps FORMATION whatever it wishes, so its own next state does not depend on the
+  action vector; the transition of the flipped vector (1 - a_l) is then known exactly (same x',
+  reward 0 if that vector wishes, else the formation reward) and is learned too. This removes
+  the lock-in of rules that are visited only outside the gate (far distances, early in the
+  mission), whose rarely explored action otherwise keeps a stale value;
 * the formation reward (27) uses as desired distance of two chain neighbours their slot distance
   (d_sep for adjacent slots, as printed; 2 d_sep once a UAV between them left the chain);
 * missions run in batches: the Q-table is frozen during a batch (one snapshot for all missions of
@@ -54,7 +62,7 @@ import numpy as np
 import numpy.typing as npt
 
 from uav_tactics_decision.fql import damage_step, fuzzy_output, FuzzyQLearner, RewardConfig
-from uav_tactics_decision.fuzzy import firing_strengths, N_RULES
+from uav_tactics_decision.fuzzy import firing_strengths, N_RULES, WISH_THRESHOLD
 from uav_tactics_decision.logic import (DecisionConfig, DecisionCore, ENCIRCLEMENT, FORMATION,
                                         PeerTactic)
 from uav_tactics_decision.rulebase import LearningFactors, REWARD_MODES
@@ -191,8 +199,9 @@ class MissionResult:
     """
     The transitions and summary of one mission.
 
-    ``phi``, ``actions``, ``phi_next``: (T, 45); ``rewards``, ``terminal``, ``uav``, ``step``:
-    (T,), in step then UAV order. ``mission_return``: undiscounted sum of rewards per UAV,
+    ``phi``, ``actions``, ``phi_next``: (T, 45); ``rewards``, ``terminal``, ``next_latched``,
+    ``counterfactual``, ``uav``, ``step``: (T,), in step then UAV order (a counterfactual row
+    follows its real one). ``mission_return``: undiscounted sum of the real rewards per UAV,
     averaged over the UAVs.
     """
 
@@ -201,6 +210,8 @@ class MissionResult:
     rewards: npt.NDArray[np.float64]
     phi_next: npt.NDArray[np.float64]
     terminal: npt.NDArray[np.bool_]
+    next_latched: npt.NDArray[np.bool_]
+    counterfactual: npt.NDArray[np.bool_]
     uav: npt.NDArray[np.int64]
     step: npt.NDArray[np.int64]
     mission_return: float
@@ -237,7 +248,8 @@ class _MissionDecider:
         self.slot_dist = [[float(np.hypot(*(slots[a] - slots[b]))) for b in self.ids]
                           for a in self.ids]
         self.returns = np.zeros(n)
-        self.rows: dict[str, list] = {k: [] for k in ('phi', 'a', 'r', 'phin', 'term', 'uav', 'k')}
+        self.rows: dict[str, list] = {
+            k: [] for k in ('phi', 'a', 'r', 'phin', 'term', 'latched', 'cf', 'uav', 'k')}
         self.k = 0
         self.wishes = 0
         self.decisions = 0
@@ -306,21 +318,31 @@ class _MissionDecider:
                 pend = self.pending[row]
                 if pend is None:
                     continue
-                k_prev, phi, act, wished = pend
-                encircling = self.tactic[row] == ENCIRCLEMENT
+                k_prev, phi, act, wished, closed = pend
+                encircling = bool(self.tactic[row] == ENCIRCLEMENT)
+                formation_r = (1.0 - eta) * r_f[row] if weighted else r_f[row]
                 # Algorithm 1 line 10 (see fql.step_reward, the same rule on arrays).
                 if self.damaged[row]:
                     r = 0.0
                 elif wished:
                     r = (eta * r_e[row] if weighted else r_e[row]) if encircling else 0.0
                 else:
-                    r = 0.0 if encircling else ((1.0 - eta) * r_f[row] if weighted else r_f[row])
+                    r = 0.0 if encircling else formation_r
                 newly = bool(self.damaged[row] and not was_damaged[row])
                 phin = phi_all[row]
                 term = newly or phin is None
-                self._record(phi, act, r, phi if phin is None else phin, term, row, k_prev)
+                phin = phi if phin is None else phin
+                self._record(phi, act, r, phin, term, encircling, row, k_prev, False)
                 self.returns[row] += r
                 self.pending[row] = None
+                if closed and not encircling and not self.damaged[row]:
+                    # Outside the gate the wish cannot change this UAV's own next state (it
+                    # keeps FORMATION either way), so the flipped action vector's transition is
+                    # known exactly: same x', reward 0 if it wishes, else the formation reward.
+                    flipped = (1 - act).astype(np.int8)
+                    wish_f = float(phi @ flipped) >= WISH_THRESHOLD
+                    self._record(phi, flipped, 0.0 if wish_f else formation_r, phin, term,
+                                 False, row, k_prev, True)
         # Decide: wishes with exploration, then the flight logic.
         idx = [row for row in range(n) if known[row] and not self.damaged[row]]
         wish = [False] * n
@@ -332,9 +354,10 @@ class _MissionDecider:
                 if self.tactic[row] == ENCIRCLEMENT:
                     # Latched: the executed tactic is ENCIRCLEMENT whatever the wish, so the
                     # transition is recorded with the action executed (a_l = 1 for every rule).
-                    self.pending[row] = (self.k, phi_all[row], self._all_ones, True)
+                    self.pending[row] = (self.k, phi_all[row], self._all_ones, True, False)
                 else:
-                    self.pending[row] = (self.k, phi_all[row], acts[j], bool(u[j]))
+                    closed = dl[row] > cfg.switch_distance_m
+                    self.pending[row] = (self.k, phi_all[row], acts[j], bool(u[j]), closed)
             self.wishes += int(u.sum())
             self.decisions += len(idx)
         out = {}
@@ -358,13 +381,15 @@ class _MissionDecider:
         return out
 
     def _record(self, phi: np.ndarray, act: np.ndarray, r: float, phin: np.ndarray, term: bool,
-                row: int, k: int) -> None:
+                latched: bool, row: int, k: int, counterfactual: bool) -> None:
         rows = self.rows
+        rows['cf'].append(counterfactual)
         rows['phi'].append(phi)
         rows['a'].append(act)
         rows['r'].append(r)
         rows['phin'].append(phin)
         rows['term'].append(term)
+        rows['latched'].append(latched)
         rows['uav'].append(self.ids[row])
         rows['k'].append(k)
 
@@ -441,6 +466,8 @@ def run_mission(spec: MissionSpec, q_table: npt.NDArray[np.float64], eps_exp: fl
         rewards=np.array(rows['r'], dtype=np.float64),
         phi_next=np.array(rows['phin']).reshape(count, N_RULES),
         terminal=np.array(rows['term'], dtype=bool),
+        next_latched=np.array(rows['latched'], dtype=bool),
+        counterfactual=np.array(rows['cf'], dtype=bool),
         uav=np.array(rows['uav'], dtype=np.int64),
         step=np.array(rows['k'], dtype=np.int64),
         mission_return=float(decider.returns.mean()),
@@ -537,7 +564,8 @@ def train(config: TrainingConfig, factors: LearningFactors, missions: int, seed:
             for m, res in zip(chunk, results):
                 if res.rewards.size:
                     learner.update(res.phi, res.actions, res.rewards, res.phi_next, res.terminal,
-                                   alpha_q=learner.learning_rate(m, missions))
+                                   alpha_q=learner.learning_rate(m, missions),
+                                   next_latched=res.next_latched)
                 transitions += int(res.rewards.size)
                 returns[m] = res.mission_return
                 enc[m] = res.encirclers
