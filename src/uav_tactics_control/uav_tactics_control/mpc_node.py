@@ -30,6 +30,7 @@ import rclpy
 from rclpy.clock import Clock, ClockType, JumpThreshold, TimeJump
 from rclpy.duration import Duration
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from std_msgs.msg import Empty, Header
@@ -282,6 +283,10 @@ class MpcControllerNode(Node):
             JumpThreshold(min_forward=Duration(nanoseconds=1) if self._lockstep else None,
                           min_backward=Duration(nanoseconds=-1), on_clock_change=False),
             post_callback=self._on_time_jump)
+        if self.get_namespace() != f'/uav{self._uav_id}':
+            self.get_logger().warning(
+                f'namespace {self.get_namespace()!r} is not /uav{self._uav_id} (uav_id '
+                f'{self._uav_id}): its relative topics are not those of UAV {self._uav_id}')
         self.get_logger().info(
             f'uav {self._uav_id}: scenario {scenario.name!r} ({scenario_file}), model '
             f'{model_name}, inner {inner_rate_hz} Hz, MPC {mpc_dt_s} s, '
@@ -819,7 +824,8 @@ def main(args: list[str] | None = None) -> int:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except (ScenarioError, ValueError, FileNotFoundError) as exc:
+    except (ScenarioError, ValueError, FileNotFoundError, InvalidParameterTypeException,
+            InvalidParameterValueException) as exc:
         print(f'mpc_controller: {exc}', file=sys.stderr)
         status = 1
     finally:
