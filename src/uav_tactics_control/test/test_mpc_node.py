@@ -505,7 +505,7 @@ def test_bad_odometry_rejected_and_counted(graph: Graph) -> None:
                                    if kv.key.startswith('rejected/')})
         return all(counts.get(f'rejected/odom/{cause}', 0) >= 1 for cause in bad)
 
-    assert graph.spin_until(counted, timeout_s=3.0, republish=False), counts
+    assert graph.spin_until(counted, timeout_s=WAIT_S, republish=False), counts
     graph.run_until(2.5)
     assert all(m.mode != ControllerState.MODE_FAILSAFE for m in s.states), 'bad data used'
     _assert_valid_setpoints(s.setpoints)
