@@ -113,7 +113,9 @@ class Graph:
                      Parameter('uav_id', value=uav_id),
                      Parameter('scenario_file', value=str(scenario)),
                      Parameter('rulebase_file', value=str(rulebase)),
-                     Parameter('relatch_wait_s', value=0.2)]
+                     Parameter('relatch_wait_s', value=0.2),
+                     # Generous on a loaded machine; every node of a test graph answers.
+                     Parameter('lockstep_wait_s', value=5.0)]
         overrides += [Parameter(k, value=v) for k, v in params.items()]
         node = TacticDecisionNode(context=self.context, namespace=f'/uav{uav_id}',
                                   parameter_overrides=overrides, cli_args=cli_args)

@@ -459,10 +459,16 @@ class TacticDecisionNode(Node):
         if not all(math.isfinite(v) for v in pos):
             self._reject('odom', 'non_finite')
             return
+        clock_ns = self.get_clock().now().nanoseconds
+        if clock_ns > 0 and stamp_ns > clock_ns + s_to_ns(self._cfg.stamp_future_tolerance_s):
+            # Ahead of the clock (0: no /clock yet): accepted, it would make every later sample
+            # look out of order and freeze the own position.
+            self._reject('odom', 'stamp_future')
+            return
         if self._own_stamp_ns is not None and stamp_ns < self._own_stamp_ns:
             # Older than the newest (a late re-publication): never answer a tick twice or go
             # back in time. A sim that restarts its clock needs restarted nodes (the launcher).
-            self._counters.count('out_of_order/odom')
+            self._counters.reject('odom', 'stamp_backwards')
             return
         self._counters.accept('odom')
         new = self._own_stamp_ns is None or stamp_ns != self._own_stamp_ns
@@ -497,6 +503,7 @@ class TacticDecisionNode(Node):
             return
         old = self._targets.get(target_id)
         if old is not None and old.stamp_ns == stamp_ns:
+            self._counters.duplicate(key)
             return  # a re-publication of the same tick
         self._counters.accept(key)
         self._targets[target_id] = _TargetSample(stamp_ns, pos)
@@ -644,7 +651,7 @@ class TacticDecisionNode(Node):
         period = self._decision_period_ns
         previous = tick_ns - period
         for records in self._peers.values():
-            newest = max((r.stamp_ns for r in records if r.stamp_ns < tick_ns), default=None)
+            newest = max((r.stamp_ns for r in records), default=None)
             if newest is not None and previous - period - _TICK_TOLERANCE_NS <= newest \
                     < previous - _TICK_TOLERANCE_NS:
                 return False
@@ -712,14 +719,23 @@ class TacticDecisionNode(Node):
         """Return the newest usable record of each peer within the communication radius."""
         out = []
         timeout_ns = s_to_ns(self._cfg.target_timeout_s)
+        previous = tick_ns - self._decision_period_ns - _TICK_TOLERANCE_NS
         for records in self._peers.values():
+            chosen = None
             for rec in reversed(records):
-                if self._lockstep and rec.stamp_ns >= tick_ns:
-                    continue  # this tick's decision of the peer: not used (determinism)
-                if tick_ns - rec.stamp_ns <= timeout_ns and horizontal_distance_m(
-                        rec.position_m, own) <= self._cfg.communication_radius_m:
-                    out.append(rec)
-                break
+                if not self._lockstep or rec.stamp_ns < tick_ns:
+                    chosen = rec
+                    break
+            if self._lockstep and records and records[-1].stamp_ns >= tick_ns and (
+                    chosen is None or chosen.stamp_ns < previous):
+                # Its previous-tick decision was superseded in the depth-1 queue by its decision
+                # of this tick, which is final: using it keeps the capacity (a peer that
+                # switched at t_k counts as latched), at the price of mixing ticks.
+                chosen = records[-1]
+            if chosen is not None and tick_ns - chosen.stamp_ns <= timeout_ns and \
+                    horizontal_distance_m(chosen.position_m, own) \
+                    <= self._cfg.communication_radius_m:
+                out.append(chosen)
         return out
 
     def _decide(self, tick_ns: int) -> bool:
@@ -754,9 +770,8 @@ class TacticDecisionNode(Node):
             self_wish = wish(output)
             # Peers deciding on the same target; an encircling peer that knows no target (e.g.
             # re-latched after a restart, before its first packet) still holds its place.
-            others = [PeerTactic(p.uav_id, p.wish, p.distance_m, p.tactic)
-                      for p in peers if p.target_id == est.target_id
-                      or (p.tactic == ENCIRCLEMENT and p.target_id == 0)]
+            same = [p for p in peers if p.target_id == est.target_id
+                    or (p.tactic == ENCIRCLEMENT and p.target_id == 0)]
             # Rank like with like: the peers' decisions are those of the previous tick, so this
             # UAV ranks itself with its own previous (published) wish and distance too. Every
             # node then ranks on the same data and at most `capacity` UAVs switch at one tick.
@@ -770,6 +785,14 @@ class TacticDecisionNode(Node):
                 rank_wish, rank_distance = last.wish, last.distance_m
             else:
                 rank_wish, rank_distance = False, math.nan
+            # A peer known only by its (final) decision of this tick is compared with this
+            # UAV's current distance: its distance is shifted by (d_now - d_previous) so that
+            # capacity_rule, which takes one own distance, compares d_peer(t_k) with d(t_k).
+            others = [PeerTactic(
+                p.uav_id, p.wish,
+                p.distance_m + rank_distance - distance
+                if self._lockstep and p.stamp_ns >= tick_ns else p.distance_m,
+                p.tactic) for p in same]
             wins = core.tactic == ENCIRCLEMENT or capacity_rule(
                 self._uav_id, rank_wish, rank_distance, FORMATION, others, capacity)
             # The capacity verdict is already in `wins`; the core adds the gate and the latch.
