@@ -528,3 +528,25 @@ def test_free_running_timer_and_bad_odometry(graph, tmp_path, rulebase_file):
         lambda c: 'rejected/odom/non_finite' in c and 'rejected/odom/wrong_frame' in c)
     assert int(counters['accepted/odom']) >= 1
     assert all(math.isfinite(m.position.x) for m in graph.tactics[1])
+
+
+def test_capacity_is_never_exceeded_when_uavs_arrive_together(graph, tmp_path, rulebase_file):
+    # Three UAVs close in on the target at 0.25 m per tick, 0.1 m apart: the nearest at the
+    # previous tick wins, and never more than one executes.
+    target = (20.0, 2.0)
+
+    def at(t_index: int) -> dict[int, tuple[float, float]]:
+        return {i: (20.0 - (7.0 + 0.1 * i - 0.25 * t_index), 2.0) for i in (1, 2, 3)}
+
+    scenario = _scenario(tmp_path, at(0), target, max_encirclers=1)
+    for uid in (1, 2, 3):
+        graph.start(uid, scenario, rulebase_file)
+    switched = {}
+    for k in range(1, 13):
+        out = graph.tick(0.5 * k, at(k), {1: target})
+        executing = [i for i, m in out.items() if m.tactic == TacticDecision.ENCIRCLEMENT]
+        assert len(executing) <= 1, (k, executing)
+        for i in executing:
+            switched.setdefault(i, k)
+    assert list(switched) == [1]
+    assert graph.answer(1, 0.5 * switched[1]).distance_m <= 5.0
