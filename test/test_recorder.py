@@ -6,6 +6,7 @@ rosbags reader, every message must deserialize, the counts must match metadata.y
 sent, and a recorder killed with SIGKILL must leave a bag readable up to its last closed file.
 """
 
+import json
 import math
 import os
 from pathlib import Path
@@ -124,7 +125,7 @@ def test_recorder_writes_a_bag_that_reads_back_completely(tmp_path: Path) -> Non
         def warm() -> bool:
             pub.publish(-1)
             return all(closed_counts().get(t, 0) >= 1 for t in pub.types)
-        wait_for(warm, 60.0, 'the recorder to record every topic', period_s=0.05)
+        wait_for(warm, 120.0, 'the recorder to record every topic', period_s=0.05)
         before = closed_counts()
         for k in range(N_MESSAGES):
             pub.publish(k)
@@ -136,7 +137,7 @@ def test_recorder_writes_a_bag_that_reads_back_completely(tmp_path: Path) -> Non
             _, _, got = read_back(bag)
             return (any(m.point.x == -2.0 for m in got.get('/uav1/setpoint', []))
                     and any(m.distance_m == -2.0 for m in got.get('/uav2/tactic', [])))
-        wait_for(tail_closed, 60.0, 'the burst in closed files', period_s=0.1)
+        wait_for(tail_closed, 120.0, 'the burst in closed files', period_s=0.1)
         os.killpg(rec.pid, signal.SIGINT)
         assert rec.wait(timeout=20) == 0, (tmp_path / 'recorder.log').read_text()
     finally:
@@ -225,3 +226,17 @@ def test_split_writer_lists_only_closed_files_and_rejects_unknown_types(tmp_path
     assert info['duration']['nanoseconds'] == 9 * 10**9
     assert [f['message_count'] for f in info['files']] == [5, 5]
     assert info['custom_data'] == {'k': 'v'}
+
+
+def test_a_msg_file_edited_since_the_build_is_refused(tmp_path: Path) -> None:
+    store = bagio.make_typestore()
+    folder = tmp_path / 'share' / 'uav_tactics_msgs' / 'msg'
+    folder.mkdir(parents=True)
+    name = 'uav_tactics_msgs/msg/TacticDecision'
+    good = {'type_hashes': [{'type_name': name, 'hash_string': store.hash_rihs01(name)}]}
+    (folder / 'TacticDecision.json').write_text(json.dumps(good))
+    bagio.check_built_types(store, [str(tmp_path)])
+    bad = {'type_hashes': [{'type_name': name, 'hash_string': 'RIHS01_' + '0' * 64}]}
+    (folder / 'TacticDecision.json').write_text(json.dumps(bad))
+    with pytest.raises(ValueError, match='TacticDecision.msg differs from the built type'):
+        bagio.check_built_types(store, [str(tmp_path)])

@@ -86,6 +86,32 @@ def make_typestore(root: Path | None = None) -> Any:
     return store
 
 
+def check_built_types(store: Any, prefixes: Iterable[str] | None = None) -> None:
+    """
+    Check that the typestore's uav_tactics_msgs types are the ones the workspace was built with.
+
+    The built type hashes are read from ``<prefix>/share/uav_tactics_msgs/msg/<Type>.json``
+    (rosidl's type descriptions) of the first prefix of AMENT_PREFIX_PATH that has them. A
+    ``.msg`` file edited since the last build would make the bag's embedded definitions disagree
+    with the bytes on the wire; this raises ValueError naming the type instead.
+    """
+    if prefixes is None:
+        prefixes = [p for p in os.environ.get('AMENT_PREFIX_PATH', '').split(':') if p]
+    for prefix in prefixes:
+        folder = Path(prefix) / 'share' / 'uav_tactics_msgs' / 'msg'
+        files = sorted(folder.glob('*.json'))
+        if not files:
+            continue
+        for f in files:
+            name = f'uav_tactics_msgs/msg/{f.stem}'
+            built = {h['type_name']: h['hash_string']
+                     for h in json.loads(f.read_text(encoding='utf-8'))['type_hashes']}
+            if name in store.fielddefs and built.get(name) != store.hash_rihs01(name):
+                raise ValueError(f'{name}: src/uav_tactics_msgs/msg/{f.stem}.msg differs from '
+                                 f'the built type ({folder}); run scripts/setup')
+        return
+
+
 @dataclasses.dataclass
 class _Part:
     index: int

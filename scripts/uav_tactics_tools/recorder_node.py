@@ -18,7 +18,7 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from uav_tactics_control import ros_common
 from uav_tactics_control.scenario import load_scenario
-from uav_tactics_tools.bagio import make_typestore, SplitBagWriter
+from uav_tactics_tools.bagio import check_built_types, make_typestore, SplitBagWriter
 from uav_tactics_tools.topics import contract_topics
 
 __all__ = ['RecorderNode']
@@ -68,7 +68,9 @@ class RecorderNode(Node):
         if params_file and Path(params_file).exists():
             custom['params'] = Path(params_file).read_text(encoding='utf-8')
         specs = [(t.name, t.msgtype, t.qos) for t in topics]
-        self._writer = SplitBagWriter(Path(bag_dir), specs, make_typestore(), custom)
+        store = make_typestore()
+        check_built_types(store)
+        self._writer = SplitBagWriter(Path(bag_dir), specs, store, custom)
         self._writer.open()
         self._count = 0
         self._subs = []
