@@ -30,3 +30,9 @@
     fault_seed: 0
     fault_start_s: 0.0                   # [s]
     fault_duration_s: 0.0                # [s]
+    # Target packet authentication (issue 7, docs/security.md). Off here (sim runs); scripts/launch_lab.py turns it
+    # on and passes the lab key file (HIL and `launch_sim.py --authenticate`: a new run key file <run>/keys.yaml).
+    # With a key file the node signs its packets and relays and checks every tagged packet; with
+    # require_authentication it also rejects unsigned ones and refuses to start without a good key file.
+    require_authentication: false
+    packet_keys_file: ''                 # YAML key file, mode 0600 (scripts/make_keys.py)

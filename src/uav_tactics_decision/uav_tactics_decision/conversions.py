@@ -141,7 +141,8 @@ def packet_from_msg(msg: TargetPacket) -> Packet:
                   stamp_ns=time_to_ns(msg.header.stamp), position_m=point_tuple(msg.position),
                   velocity_mps=vector_tuple(msg.velocity),
                   relay_position_m=point_tuple(msg.relay_position), threat=float(msg.threat),
-                  importance=float(msg.importance), frame_id=str(msg.header.frame_id))
+                  importance=float(msg.importance), frame_id=str(msg.header.frame_id),
+                  key_id=str(msg.key_id), tag=bytes(msg.tag), relay_tag=bytes(msg.relay_tag))
 
 
 def packet_to_msg(packet: Packet) -> TargetPacket:
@@ -160,6 +161,11 @@ def packet_to_msg(packet: Packet) -> TargetPacket:
     msg.relay_position = to_point(packet.relay_position_m)
     msg.threat = float(packet.threat)
     msg.importance = float(packet.importance)
+    msg.key_id = packet.key_id
+    if packet.tag:
+        msg.tag = packet.tag
+    if packet.relay_tag:
+        msg.relay_tag = packet.relay_tag
     return msg
 
 

@@ -23,6 +23,14 @@ arrives (t_k a multiple of ``timing.decision_dt_s``), exactly once, stamped t_k;
 uses the other UAVs' newest TacticDecision stamped before t_k. Free-running (``lockstep`` false or
 ``use_sim_time`` false): a ROS-time timer of period ``decision_dt_s`` uses the newest data.
 
+Authentication (issue 7; docs/security.md): with ``packet_keys_file`` set, the node signs its own
+packets and its relays (HMAC-SHA256, :mod:`uav_tactics_decision.packet_auth`) and checks every
+tagged copy it receives; with ``require_authentication`` it also rejects unsigned copies, and it
+refuses to start when the key file is missing, malformed, readable by others or lacks this UAV's
+key. Received copies must lie in the stamp window [now - target_timeout_s, now +
+stamp_future_tolerance_s] (ROS time: sim time in simulation, so lab computers need synchronised
+clocks) and are replay-checked on (sender_id, boot_id, seq) and relay_id (packets.py).
+
 Restart: before its first decision the node waits (at most ``relatch_wait_s`` of wall time) for
 its controller's last ControllerState and, if a previous incarnation's TacticDecision is still
 available on its own ``tactic`` topic (both transient local), for that too; MODE_BLENDING or
@@ -52,12 +60,14 @@ from uav_tactics_control.ros_common import (
     CONTROLLER_STATE_QOS, DiagnosticCounters, MISSION_START_QOS, ODOM_QOS, TACTIC_QOS,
     TARGET_PACKETS_QOS)
 from uav_tactics_control.scenario import load_scenario, Scenario, ScenarioError, TargetSpec
+from uav_tactics_decision.auth import AuthError, load_keys
 from uav_tactics_decision.conversions import (
     odom_sample, packet_from_msg, packet_to_msg, point_tuple, s_to_ns,
     tactic_decision_msg, time_to_ns, vector_tuple)
 from uav_tactics_decision.fuzzy import FuzzyController
 from uav_tactics_decision.logic import (
     capacity_rule, DecisionConfig, DecisionCore, ENCIRCLEMENT, FORMATION, PeerTactic, wish)
+from uav_tactics_decision.packet_auth import PacketAuthenticator
 from uav_tactics_decision.packets import (
     ACCEPTED, DUPLICATE, horizontal_distance_m, OUT_OF_RANGE, Packet, PacketConfig, PacketFilter,
     PacketSender, ReceiveFaultConfig, ReceiveFaultInjector, REJECTED, TargetEstimate,
@@ -65,7 +75,8 @@ from uav_tactics_decision.packets import (
 from uav_tactics_decision.rulebase import load_controller
 from uav_tactics_msgs.msg import ControllerState, TacticDecision, TargetPacket
 
-__all__ = ['DecisionNodeSettings', 'TacticDecisionNode', 'main', 'resolve_settings']
+__all__ = ['DecisionNodeSettings', 'TacticDecisionNode', 'main', 'make_authenticator',
+           'resolve_settings']
 
 PACKETS_TOPIC = '/target_packets'
 PACKETS_KEY = 'target_packets'
@@ -270,7 +281,39 @@ PARAMETERS: dict[str, tuple[Any, str, Any]] = {
                       _float_range(0.0, 1e6)),
     'fault_duration_s': (0.0, 'Receive-path fault duration; 0: until the end [s]',
                          _float_range(0.0, 1e6)),
+    'require_authentication': (False, 'Reject target packets without a valid HMAC-SHA256 tag of '
+                               'the lab key file; needs packet_keys_file (on in the lab launcher) '
+                               '[-]', None),
+    'packet_keys_file': ('', 'Key file of the lab (YAML, owner-only mode; scripts/make_keys.py). '
+                         'Set: sign own packets and relays, check every tagged packet; empty: '
+                         'send unsigned [-]', None),
 }
+
+
+def make_authenticator(params: dict[str, Any], uav_id: int) -> PacketAuthenticator | None:
+    """
+    Return the packet authenticator the parameters ask for (None: no key file, not required).
+
+    Raises
+    ------
+    AuthError
+        When authentication is required without a key file, or the key file is missing,
+        malformed, readable by others or lacks this UAV's key (one line naming the file).
+
+    """
+    keys_file = str(params['packet_keys_file'])
+    require = bool(params['require_authentication'])
+    if not keys_file:
+        if require:
+            raise AuthError('require_authentication is true but packet_keys_file is empty: give '
+                            'the lab key file (make one with scripts/make_keys.py; '
+                            'docs/security.md)')
+        return None
+    ring = load_keys(keys_file)
+    try:
+        return PacketAuthenticator(ring, uav_id, require=require)
+    except ValueError as exc:
+        raise AuthError(str(exc)) from None
 
 
 class TacticDecisionNode(Node):
@@ -306,13 +349,16 @@ class TacticDecisionNode(Node):
         use_sim_time = bool(self.get_parameter('use_sim_time').value)
         self._lockstep = cfg.lockstep and use_sim_time
         self._decision_period_ns = s_to_ns(cfg.decision_dt_s)
+        self._auth = make_authenticator(params, cfg.uav_id)
 
         self._filter = PacketFilter(PacketConfig(
             self_id=cfg.uav_id, uav_ids=cfg.uav_ids,
             target_ids=tuple(t.target_id for t in cfg.targets),
             communication_radius_m=cfg.communication_radius_m, hop_limit=cfg.hop_limit,
             target_timeout_s=cfg.target_timeout_s,
-            future_tolerance_s=cfg.stamp_future_tolerance_s))
+            future_tolerance_s=cfg.stamp_future_tolerance_s),
+            verifier=self._auth.verify if self._auth is not None else None,
+            relay_signer=self._auth.relay_tag if self._auth is not None else None)
         self._sender = PacketSender(cfg.uav_id, self._boot_id, cfg.packet_period_s)
         self._estimates = TargetEstimates(cfg.target_timeout_s, own_id=cfg.uav_id)
         self._faults: ReceiveFaultInjector[Packet] = ReceiveFaultInjector(cfg.fault)
@@ -377,6 +423,13 @@ class TacticDecisionNode(Node):
         if cfg.lockstep and not use_sim_time:
             self.get_logger().info('lockstep needs use_sim_time; deciding on a ROS-time timer')
         self._counters.set_value('boot_id', self._boot_id)
+        self._counters.set_value('authentication', self.authentication_mode)
+        if self._auth is not None:
+            missing = [i for i in cfg.uav_ids if self._auth.ring.key(i) is None]
+            if missing:
+                self.get_logger().warning(
+                    f'{self._auth.ring.source} has no key for UAVs {missing}: their packets '
+                    'will be rejected (unknown_key)')
         self.get_logger().info(
             f'tactic_decision uav{cfg.uav_id}: scenario {scenario.name!r}, rule base '
             f'{cfg.rulebase_path}, sensing {cfg.sensing_radius_m} m, communication '
@@ -384,7 +437,8 @@ class TacticDecisionNode(Node):
             f'{cfg.target_timeout_s} s, packet period {cfg.packet_period_s} s, hop limit '
             f'{cfg.hop_limit}, decision period {cfg.decision_dt_s} s, '
             f'{"lockstep" if self._lockstep else "timer"}; from parameters: '
-            f'{[n for n, s in cfg.sources if s == "parameter"]}; boot_id {self._boot_id}'
+            f'{[n for n, s in cfg.sources if s == "parameter"]}; boot_id {self._boot_id}; '
+            f'packet authentication {self.authentication_mode}'
             + (f'; packet fault {cfg.fault}' if cfg.fault.enabled else ''))
 
     # Without the default QoS event handlers (incompatible QoS / type warnings: two waitables per
@@ -418,6 +472,13 @@ class TacticDecisionNode(Node):
     def boot_id(self) -> int:
         """Return this process's boot id (system time at start [ns])."""
         return self._boot_id
+
+    @property
+    def authentication_mode(self) -> str:
+        """Return ``required``, ``sign_and_check_tagged`` (key file, not required) or ``off``."""
+        if self._auth is None:
+            return 'off'
+        return 'required' if self._auth.require else 'sign_and_check_tagged'
 
     @property
     def counters(self) -> DiagnosticCounters:
@@ -616,6 +677,14 @@ class TacticDecisionNode(Node):
                 self._velocity[spec.target_id].velocity(), own, spec.threat, spec.importance)
             self._filter.record_own(packet)
             self._estimates.update(packet)
+            if self._auth is not None:
+                try:
+                    packet = self._auth.sign(packet)
+                except ValueError as exc:  # a non-finite field: never send it unsigned
+                    self._counters.count(f'sign_failed/{PACKETS_KEY}')
+                    self.get_logger().warning(f'packet not sent: {exc}',
+                                              throttle_duration_sec=1.0)
+                    return
             self._packet_pub.publish(packet_to_msg(packet))
             self._counters.count(f'sent/{PACKETS_KEY}')
 
@@ -839,6 +908,9 @@ class TacticDecisionNode(Node):
 
     def _publish_diagnostics(self) -> None:
         self._counters.set_value('fault_delayed_queue', len(self._faults))
+        if self._auth is not None and not self._auth.require:
+            self._counters.set_value(f'unsigned_accepted/{PACKETS_KEY}',
+                                     self._auth.unsigned_accepted)
         level = DiagnosticStatus.OK if self._counters.rejected_total() == 0 \
             else DiagnosticStatus.WARN
         self._counters.publish(level=level)
@@ -854,7 +926,7 @@ def main(args: list[str] | None = None) -> int:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except ValueError as exc:  # ScenarioError, RuleBaseError, a bad uav_id: refuse to start
+    except ValueError as exc:  # ScenarioError, RuleBaseError, AuthError, a bad uav_id: refuse
         print(f'tactic_decision: {exc}', file=sys.stderr)
         status = 1
     finally:

@@ -20,10 +20,13 @@ accepted target estimates (:class:`TargetEstimates`), the velocity estimator of 
 (:class:`VelocityEstimator`) and the receive-path fault injector (:class:`ReceiveFaultInjector`,
 loss and delay, seeded: issue 7's packet fault).
 
-Room for authentication (issue 7 item 3): :class:`Packet` may gain fields with defaults (key id,
-tags) without breaking callers, and :class:`PacketFilter` takes an optional ``verifier`` that
-returns a rejection cause (or None) for a structurally valid copy before any replay state is
-touched.
+Authentication (issue 7 item 3; :mod:`uav_tactics_decision.packet_auth`): :class:`Packet`
+carries ``key_id``, ``tag`` and ``relay_tag`` (empty: unsigned); :class:`PacketFilter` takes an
+optional ``verifier`` that returns a rejection cause (or None) for a structurally valid copy in
+range, before any replay state is touched (a forged copy cannot fill the replay windows), and an
+optional ``relay_signer`` that tags the copies it relays. With a verifier, the exact same copy
+(replay key and ``relay_id``) received again is rejected as ``replayed`` (honest relays send each
+copy once; without one it is a duplicate, as before).
 """
 
 from collections import deque
@@ -73,6 +76,11 @@ REJECT_CAUSES = (
     'stamp_in_future',         # stamp later than now + future_tolerance_s
     'seq_not_increasing',      # an unseen seq not above the newest accepted one of its boot
     'stale',                   # older than target_timeout_s
+    'replayed',                # this exact copy (key and relay_id) came before (with a verifier)
+    'unsigned',                # no key id or tag, where authentication is required
+    'unknown_key',             # key id not the sender's, or no key for the sender or relay
+    'bad_tag',                 # the sender's tag does not match the sensed fields
+    'bad_relay_tag',           # the relay's tag does not match relay_id, hops, relay_position
 )
 
 UINT16_MAX = 65535
@@ -92,7 +100,8 @@ class Packet:
 
     ``stamp_ns``: when the target was sensed [ns, ROS time], kept exact so that a relayed copy
     carries the sender's stamp bit for bit; positions in [m, world], velocity in [m/s, world].
-    ``key`` is the replay key ``(sender_id, boot_id, seq)``.
+    ``key`` is the replay key ``(sender_id, boot_id, seq)``. ``key_id``, ``tag`` and
+    ``relay_tag``: the HMAC authentication (empty: unsigned; :mod:`packet_auth`).
     """
 
     sender_id: int
@@ -108,6 +117,9 @@ class Packet:
     threat: float
     importance: float
     frame_id: str = 'world'
+    key_id: str = ''
+    tag: bytes = b''
+    relay_tag: bytes = b''
 
     @property
     def stamp_s(self) -> float:
@@ -119,10 +131,21 @@ class Packet:
         """Return the replay key ``(sender_id, boot_id, seq)``."""
         return (self.sender_id, self.boot_id, self.seq)
 
-    def relayed(self, relay_id: int, relay_position_m: tuple[float, float, float]) -> 'Packet':
-        """Return the copy this UAV relays: ``hops + 1``, itself as relay, its own position."""
-        return dataclasses.replace(self, relay_id=int(relay_id), hops=self.hops + 1,
-                                   relay_position_m=tuple(float(v) for v in relay_position_m))
+    def relayed(self, relay_id: int, relay_position_m: tuple[float, float, float],
+                relay_signer: Callable[['Packet'], bytes] | None = None) -> 'Packet':
+        """
+        Return the copy this UAV relays: ``hops + 1``, itself as relay, its own position.
+
+        The sender's ``key_id`` and ``tag`` are kept; the ``relay_tag`` is ``relay_signer`` of the
+        new copy (without a signer: empty, since the received copy's relay tag cannot be valid
+        for the new relay fields).
+        """
+        copy = dataclasses.replace(self, relay_id=int(relay_id), hops=self.hops + 1,
+                                   relay_position_m=tuple(float(v) for v in relay_position_m),
+                                   relay_tag=b'')
+        if relay_signer is not None:
+            copy = dataclasses.replace(copy, relay_tag=bytes(relay_signer(copy)))
+        return copy
 
 
 @dataclasses.dataclass(frozen=True)
@@ -182,21 +205,28 @@ class PacketResult(NamedTuple):
 
 
 class _BootWindow:
-    """Replay state of one (sender_id, boot_id): newest accepted seq and recent seqs."""
+    """
+    Replay state of one (sender_id, boot_id): newest accepted seq and recent seqs.
+
+    ``seen`` maps each remembered seq to the relay ids of the copies received (or sent) of it.
+    """
 
     __slots__ = ('newest', 'seen', 'order')
 
     def __init__(self) -> None:
         self.newest = -1
-        self.seen: set[int] = set()
+        self.seen: dict[int, set[int]] = {}
         self.order: deque[int] = deque()
 
-    def add(self, seq: int, window: int) -> None:
+    def add(self, seq: int, window: int, relay_id: int) -> None:
         self.newest = max(self.newest, seq)
-        self.seen.add(seq)
+        if seq in self.seen:
+            self.seen[seq].add(relay_id)
+            return
+        self.seen[seq] = {relay_id}
         self.order.append(seq)
         while len(self.order) > window:
-            self.seen.discard(self.order.popleft())
+            self.seen.pop(self.order.popleft(), None)
 
 
 def _finite(values: Iterable[float]) -> bool:
@@ -212,17 +242,27 @@ class PacketFilter:
     config
         The acceptance settings.
     verifier
-        Optional extra check of a structurally valid copy (authentication, issue 7): returns a
-        rejection cause, or None to go on.
+        Optional extra check of a structurally valid copy in range (authentication, issue 7):
+        returns a rejection cause, or None to go on.
+    relay_signer
+        Optional: returns the ``relay_tag`` of a copy this UAV relays.
+    reject_repeats
+        Reject a copy received again (same replay key and relay id) as ``replayed`` instead of
+        counting it as a duplicate; None: when a ``verifier`` is given.
 
     """
 
     def __init__(self, config: PacketConfig,
-                 verifier: Callable[[Packet], str | None] | None = None) -> None:
+                 verifier: Callable[[Packet], str | None] | None = None,
+                 relay_signer: Callable[[Packet], bytes] | None = None,
+                 reject_repeats: bool | None = None) -> None:
         self._config = config
         self._uav_ids = frozenset(config.uav_ids)
         self._target_ids = frozenset(config.target_ids)
         self._verifier = verifier
+        self._relay_signer = relay_signer
+        self._reject_repeats = verifier is not None if reject_repeats is None \
+            else bool(reject_repeats)
         self._boots: dict[int, dict[int, _BootWindow]] = {}
 
     @property
@@ -258,7 +298,8 @@ class PacketFilter:
 
     def record_own(self, packet: Packet) -> None:
         """Record a packet this UAV sent, so that copies relayed back count as duplicates."""
-        self._window(packet.sender_id, packet.boot_id).add(packet.seq, self._config.replay_window)
+        self._window(packet.sender_id, packet.boot_id).add(packet.seq, self._config.replay_window,
+                                                           packet.relay_id)
 
     def receive(self, packet: Packet, own_position_m: tuple[float, float, float],
                 now_s: float) -> PacketResult:
@@ -294,7 +335,11 @@ class PacketFilter:
             if cause:
                 return PacketResult(REJECTED, cause)
         window = self._boots.get(packet.sender_id, {}).get(packet.boot_id)
-        if window is not None and packet.seq in window.seen:
+        relays = window.seen.get(packet.seq) if window is not None else None
+        if relays is not None:
+            if packet.relay_id in relays and self._reject_repeats:
+                return PacketResult(REJECTED, 'replayed')
+            relays.add(packet.relay_id)
             return PacketResult(DUPLICATE)
         if packet.sender_id == cfg.self_id:
             # A relayed copy of a packet of an earlier boot of this UAV: it knows its own sensing.
@@ -303,10 +348,11 @@ class PacketFilter:
             return PacketResult(REJECTED, 'seq_not_increasing')
         if now_s - packet.stamp_s > cfg.target_timeout_s:
             return PacketResult(REJECTED, 'stale')
-        self._window(packet.sender_id, packet.boot_id).add(packet.seq, cfg.replay_window)
+        self._window(packet.sender_id, packet.boot_id).add(packet.seq, cfg.replay_window,
+                                                           packet.relay_id)
         relay = None
         if packet.hops + 1 <= cfg.hop_limit:
-            relay = packet.relayed(cfg.self_id, own_position_m)
+            relay = packet.relayed(cfg.self_id, own_position_m, self._relay_signer)
         return PacketResult(ACCEPTED, '', relay)
 
     def _window(self, sender_id: int, boot_id: int) -> _BootWindow:

@@ -38,3 +38,16 @@ float64 threat
 
 # Importance eta of the target, in [0, 1] (from the scenario's target table).
 float64 importance
+
+# Authentication (issue 7; docs/security.md): HMAC-SHA256 tags with the keys of the lab's key file. A packet whose
+# key_id and tag are empty is unsigned (rejected by a node that requires authentication).
+# Id of the key that produced `tag`: 'uav<sender_id>' (empty: unsigned).
+string<=16 key_id
+
+# HMAC-SHA256 [32 bytes] by the sender's key over the sensed fields: sender_id, boot_id, seq, target_id,
+# header.stamp, position, velocity, threat, importance and header.frame_id. Copied unchanged by every relay.
+uint8[<=32] tag
+
+# HMAC-SHA256 [32 bytes] by relay_id's key over relay_id, hops, relay_position and `tag`: set by the sender on its
+# own copy (hops 0) and replaced by every relay, so a forged copy cannot move relay_position or lower hops.
+uint8[<=32] relay_tag
