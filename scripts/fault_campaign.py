@@ -1,0 +1,147 @@
+#!/usr/bin/env python3
+"""
+Run the fault-injection campaign (config/scenarios/fault_*.yaml) and write its table.
+
+Usage: scripts/fault_campaign.py [NAME ...] [--short] [--out DIR] [--table FILE] [--hil].
+Each scenario runs through the launcher (one at a time, in its own process), records a bag, is
+judged from the bag (uav_tactics_tools.faults.analyse) into ``<out>/<name>/fault.json``, and the
+table of every judged run is written to ``--table`` (default docs/fault_campaign.md). ``--short``
+runs the CI window of each scenario (SHORT_S below) and skips its ``full_only`` criteria. HIL
+scenarios (a ``gumstix_drop`` fault) run on launch_lab.py --hil; ``--hil`` runs the sim-tier
+scenarios on the HIL emulators too. Exits 0 only when every run passes.
+"""
+
+import argparse
+import json
+import os
+from pathlib import Path
+import subprocess
+import sys
+import time
+
+from uav_tactics_tools.faults import (analyse, fallback_rulebase, is_hil, load_outcome,
+                                      prepare_fault_run, scenario_names, write_table)
+from uav_tactics_tools.launcher import (default_root, LaunchError, LaunchOptions,
+                                        network_environment)
+import yaml
+
+# The CI window of each scenario [s of sim time]: long enough for the fault, its recovery and
+# the checks; the scenario's own duration_s is the full run.
+SHORT_S = {
+    'fault_mocap_formation_0p5s': 30.0,
+    'fault_mocap_formation_3s': 30.0,
+    'fault_mocap_encirclement_0p5s': 30.0,
+    'fault_mocap_encirclement_3s': 30.0,
+    'fault_mocap_all_2s': 30.0,
+    'fault_packets_loss_delay': 30.0,
+    'fault_kill_decision': 30.0,
+    'fault_kill_controller': 30.0,
+    'fault_solver_failure': 30.0,
+    'fault_fleeing_target': 60.0,
+}
+
+
+def _scenario_copy(root: Path, name: str, folder: Path) -> Path:
+    """Copy the scenario, with a stand-in rule base while config/rulebase.yaml is missing."""
+    src = root / 'config' / 'scenarios' / f'{name}.yaml'
+    if not src.exists():
+        src = Path(name)
+    data = yaml.safe_load(src.read_text(encoding='utf-8'))
+    rulebase = data.get('decision', {}).get('rulebase', 'config/rulebase.yaml')
+    if not (root / rulebase).exists() and not Path(rulebase).is_absolute():
+        data.setdefault('decision', {})['rulebase'] = str(fallback_rulebase(folder))
+    folder.mkdir(parents=True, exist_ok=True)
+    out = folder / f'{data["name"]}.yaml'
+    out.write_text(yaml.safe_dump(data, sort_keys=False), encoding='utf-8')
+    return out
+
+
+def run_one(name: str, out: Path, short: bool, hil: bool) -> int:
+    """Run and judge one scenario in this process; return 0 when it passes."""
+    from uav_tactics_tools import runner
+    root = default_root()
+    run_dir = out / name
+    if run_dir.exists():
+        raise SystemExit(f'fault_campaign: {run_dir} exists (runs are never overwritten)')
+    scen = _scenario_copy(root, name, out / '_scenarios' / name)
+    duration = SHORT_S.get(name) if short else None
+    options = LaunchOptions(scenario=str(scen), run_dir=run_dir, duration_s=duration,
+                            record_dir=run_dir / 'bag', lab=hil, hil=hil)
+    try:
+        plan = prepare_fault_run(options, root)
+        env = network_environment(root)
+    except LaunchError as exc:
+        print(f'fault_campaign: error: {exc}', file=sys.stderr)
+        return 2
+    for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID', 'RMW_IMPLEMENTATION'):
+        os.environ[k] = env[k]
+    args = argparse.Namespace(startup_timeout=60.0, stall_timeout=60.0, grace=5.0, quiet=True)
+    t0 = time.monotonic()
+    runner._run(plan, env, args)
+    summary = json.loads((run_dir / 'launch.json').read_text(encoding='utf-8'))
+    outcome = analyse(run_dir / 'bag', summary, root, short=short)
+    doc = outcome.as_json()
+    doc['tier'] = ('hil' if hil else 'sim') + ('-short' if short else '-full')
+    doc['wall_s'] = time.monotonic() - t0
+    (run_dir / 'fault.json').write_text(json.dumps(doc, indent=1) + '\n', encoding='utf-8')
+    print(f'{name}: {"pass" if outcome.passed else "FAIL"} in {doc["wall_s"]:.1f} s')
+    for c in outcome.checks:
+        print(f'  {"ok  " if c.passed else "FAIL"} {c.name}: {c.detail}')
+    for c in outcome.criteria:
+        print(f'  {"ok  " if c.passed else "FAIL"} {c.criterion_id}: {c.value:.4g} {c.op} '
+              f'{c.bound:g} {c.unit} {c.note}')
+    return 0 if outcome.passed else 1
+
+
+def main(argv: list[str]) -> int:
+    """Run the campaign; return its exit status."""
+    root = default_root()
+    p = argparse.ArgumentParser(prog='fault_campaign.py', description=__doc__.splitlines()[1])
+    p.add_argument('names', nargs='*', help='fault scenarios (default: every fault_*.yaml)')
+    p.add_argument('--short', action='store_true', help='the CI windows (SHORT_S)')
+    p.add_argument('--hil', action='store_true',
+                   help='run the sim-tier scenarios on the HIL emulators as well')
+    p.add_argument('--out', type=Path, default=None,
+                   help='campaign folder (default runs/faults-<time>)')
+    p.add_argument('--table', type=Path, default=root / 'docs' / 'fault_campaign.md',
+                   help='where to write the table (markdown)')
+    p.add_argument('--one', action='store_true', help=argparse.SUPPRESS)
+    p.add_argument('--one-hil', action='store_true', help=argparse.SUPPRESS)
+    args = p.parse_args(argv)
+    out = (args.out or root / 'runs' / time.strftime('faults-%Y%m%d-%H%M%S')).resolve()
+    if args.one:
+        return run_one(args.names[0], out, args.short, args.one_hil)
+    names = args.names or scenario_names(root)
+    jobs = []
+    for name in names:
+        path = root / 'config' / 'scenarios' / f'{name}.yaml'
+        hil_only = path.exists() and is_hil(path)
+        if not hil_only:
+            jobs.append((name, False))
+        if hil_only or args.hil:
+            jobs.append((name, True))
+    status = 0
+    docs = []
+    for name, hil in jobs:
+        sub = out / ('hil' if hil else 'sim')
+        cmd = [sys.executable, str(Path(__file__).resolve()), '--one', name, '--out', str(sub)]
+        cmd += ['--short'] if args.short else []
+        cmd += ['--one-hil'] if hil else []
+        rc = subprocess.call(cmd)
+        status = status or rc
+        fj = sub / name / 'fault.json'
+        if fj.exists():
+            docs.append(load_outcome(fj))
+        else:
+            status = status or 1
+            print(f'fault_campaign: {name}: no fault.json (the run failed to start)')
+    if docs:
+        write_table(docs, args.table, header=(
+            f'Generated by `scripts/fault_campaign.py{" --short" if args.short else ""}` from '
+            f'the runs in `{out}`.'))
+        print(f'fault_campaign: wrote {args.table}')
+    return status
+
+
+if __name__ == '__main__':
+    sys.exit(main(sys.argv[1:]))

@@ -1,0 +1,626 @@
+"""
+The fault-injection campaign (issue 7 item 1): run fault scenarios and judge them from the bag.
+
+Two halves, both without rclpy:
+
+- **Run glue** (:func:`prepare_fault_run`, :func:`run_fault_scenario`): the launcher's plan
+  (:func:`uav_tactics_tools.launcher.prepare_run`) plus what the launcher does not derive from a
+  scenario's ``faults`` by itself, added to ``<run>/params.yaml`` before anything starts:
+  ``solver_failure`` becomes the ``force_solver_failure`` / ``force_solver_failure_from`` test
+  parameters of the named UAVs' ``mpc_controller`` (values ``ticks``; the first forced MPC tick
+  is ``start_s / mpc_dt_s``), and on the HIL tier a ``mocap_dropout`` becomes ``CTL untrack N`` /
+  ``CTL track N`` datagrams to ``fake_motive`` at its start and end. The launcher's own hooks do
+  the rest: ``kill_node`` (SIGKILL at ``start_s``, respawn from the scenario's ``respawn`` list),
+  the sim's ``mocap_dropout`` / ``latency`` / ``pose_noise`` / ``wind`` and the decision node's
+  ``packet_loss`` (receive-path loss and delay) are read from the scenario by the nodes.
+- **Judgement** (:func:`analyse`): from the bag (and the launcher's ``launch.json`` for kill and
+  respawn times) the outcome every fault must have: every setpoint finite and inside the setpoint
+  box, no two UAVs closer than 0.6 m (the report's BOX and SEP code, over the whole run, fault
+  window included), the failsafe engaging within one inner-loop tick of the odometry timeout and
+  ending by itself when data returns (ControllerState), the kind's own expected outcome, and the
+  scenario's criteria outside the window from the fault's start to 30 s after its recovery
+  (criteria whose params say ``full_only: true`` are skipped in a short CI window).
+
+Measured per scenario: time to failsafe (from the fault's start), time to recover (from the
+fault's end, or the respawn, to normal operation) and the minimum separation.
+"""
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from uav_tactics_control.scenario import Criterion, load_scenario, Scenario
+from uav_tactics_tools.criteria import CriterionResult, evaluate_one
+from uav_tactics_tools.launcher import LaunchOptions, params_document, prepare_run, RunPlan
+from uav_tactics_tools.rundata import FORMATION, load_run, RunData
+import yaml
+
+__all__ = [
+    'Check',
+    'FaultOutcome',
+    'RECOVERY_MARGIN_S',
+    'analyse',
+    'fallback_rulebase',
+    'fault_window',
+    'prepare_fault_run',
+    'write_table',
+]
+
+RECOVERY_MARGIN_S = 30.0  # criteria are judged outside [fault start, recovery + this]
+MODE_FAILSAFE = 4
+MODE_HOVER = 0
+REASON_ODOM_STALE = 1
+REASON_SOLVER_FAILED = 5
+EPS = 1e-6
+
+
+@dataclasses.dataclass(frozen=True)
+class Check:
+    """One checked expectation of a fault scenario."""
+
+    name: str
+    passed: bool
+    detail: str
+
+
+@dataclasses.dataclass
+class FaultOutcome:
+    """The judged outcome of one fault run."""
+
+    scenario: str
+    description: str
+    tier: str
+    mission_s: float
+    window_s: tuple[float, float] | None
+    time_to_failsafe_s: float | None
+    time_to_recover_s: float | None
+    min_separation_m: float
+    checks: list[Check]
+    criteria: list[CriterionResult]
+    skipped_criteria: list[str]
+
+    @property
+    def passed(self) -> bool:
+        """Return True when every check and every judged criterion passes."""
+        return all(c.passed for c in self.checks) and all(c.passed for c in self.criteria)
+
+    def as_json(self) -> dict[str, Any]:
+        """Return the outcome as a JSON-ready mapping (``fault.json`` of the run)."""
+        return {'scenario': self.scenario, 'description': self.description, 'tier': self.tier,
+                'passed': self.passed, 'mission_s': self.mission_s,
+                'window_s': list(self.window_s) if self.window_s else None,
+                'time_to_failsafe_s': self.time_to_failsafe_s,
+                'time_to_recover_s': self.time_to_recover_s,
+                'min_separation_m': self.min_separation_m,
+                'checks': [dataclasses.asdict(c) for c in self.checks],
+                'criteria': [c.as_json() for c in self.criteria],
+                'skipped_criteria': self.skipped_criteria}
+
+
+# ---- run glue ----------------------------------------------------------------------------------
+
+def fallback_rulebase(folder: Path) -> Path:
+    """
+    Write a stand-in rule base into ``folder`` (until config/rulebase.yaml is committed).
+
+    Encircle when the threat is small (SS) and the importance large (LL), at any distance: the
+    paper's target (0.2, 0.9) is wished for, a high-threat one never.
+    """
+    from uav_tactics_decision.fuzzy import N_RULES, RULE_LABELS
+    from uav_tactics_decision.rulebase import RuleBase, save_rulebase
+    q = np.zeros((N_RULES, 2))
+    for rule, (threat, importance, _distance) in enumerate(RULE_LABELS):
+        if threat == 'SS' and importance == 'LL':
+            q[rule, 1] = 1.0
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / 'rulebase.yaml'
+    save_rulebase(RuleBase.from_q_table(q, seed=1, training_scenario={'stand_in': True}), path)
+    return path
+
+
+def _node_extra_params(scenario: Scenario) -> dict[str, dict[str, Any]]:
+    """Return per-node parameters that the scenario's faults need (``{fqn: {name: value}}``)."""
+    extra: dict[str, dict[str, Any]] = {}
+    for f in scenario.faults:
+        if f.kind != 'solver_failure':
+            continue
+        ticks = int(f.value('ticks', 3))
+        first = int(round(f.start_s / scenario.timing.mpc_dt_s))
+        for uid in f.uav_ids or scenario.uav_ids:
+            extra.setdefault(f'/uav{uid}/mpc_controller', {}).update(
+                {'force_solver_failure': ticks, 'force_solver_failure_from': first})
+    return extra
+
+
+def _hil_fault_events(scenario: Scenario, plan: RunPlan) -> list[tuple[float, bytes]]:
+    """Return fake_motive datagrams for the scenario's mocap dropouts (HIL tier)."""
+    rigid = {}
+    for n in plan.nodes:
+        if n.name == 'qball_driver':
+            rigid[int(n.param('uav_id'))] = int(n.param('rigid_body_id'))
+    events = []
+    for f in scenario.faults:
+        if f.kind != 'mocap_dropout':
+            continue
+        for uid in f.uav_ids or scenario.uav_ids:
+            if uid in rigid:
+                events.append((f.start_s, f'CTL untrack {rigid[uid]}'.encode()))
+                if f.duration_s > 0.0:
+                    events.append((f.start_s + f.duration_s, f'CTL track {rigid[uid]}'.encode()))
+    return events
+
+
+def prepare_fault_run(options: LaunchOptions, root: Path | None = None) -> RunPlan:
+    """
+    Plan a fault run: the launcher's plan, with the fault parameters and HIL events added.
+
+    Rewrites ``<run>/params.yaml`` (the resolved parameters, fault hooks included) before any
+    node starts; raises LaunchError like :func:`prepare_run`.
+    """
+    plan = prepare_run(options, root)
+    extra = _node_extra_params(plan.scenario)
+    nodes = []
+    for n in plan.nodes:
+        add = extra.get(n.fqn)
+        if add:
+            params = dict(n.params)
+            params.update(add)
+            n = dataclasses.replace(n, params=tuple(params.items()))
+        nodes.append(n)
+    hil = list(plan.hil_events)
+    if options.hil:
+        hil += _hil_fault_events(plan.scenario, plan)
+    plan = dataclasses.replace(plan, nodes=tuple(nodes), hil_events=tuple(sorted(hil)))
+    tmp = plan.params_file.with_name(plan.params_file.name + '.tmp')
+    tmp.write_text(yaml.safe_dump(params_document(plan.nodes), sort_keys=True), encoding='utf-8')
+    tmp.replace(plan.params_file)
+    return plan
+
+
+# ---- judgement ---------------------------------------------------------------------------------
+
+def _first(t: np.ndarray, mask: np.ndarray) -> float | None:
+    idx = np.flatnonzero(mask)
+    return float(t[idx[0]]) if len(idx) else None
+
+
+def _events(summary: dict[str, Any], kind: str) -> list[dict[str, Any]]:
+    return [e for e in summary.get('events', []) if e.get('event') == kind]
+
+
+def fault_window(scenario: Scenario, summary: dict[str, Any]) -> tuple[float, float] | None:
+    """
+    Return the mission-time window [fault start, recovery] of the run's transient faults.
+
+    A fault's recovery is its end (``start_s + duration_s``); a killed node's is its respawn
+    (from ``launch.json``); a flight-long fault (``duration_s`` 0 and not a kill) has none.
+    """
+    lo, hi = math.inf, -math.inf
+    for f in scenario.faults:
+        if f.kind == 'kill_node':
+            kills = [e['t_s'] for e in _events(summary, 'kill') if e.get('t_s') is not None]
+            resp = [e['t_s'] for e in _events(summary, 'respawn') if e.get('t_s') is not None]
+            lo = min(lo, min(kills, default=f.start_s))
+            hi = max(hi, max(resp, default=f.start_s))
+        elif f.kind == 'solver_failure':
+            lo = min(lo, f.start_s)
+            hi = max(hi, f.start_s + int(f.value('ticks', 3)) * scenario.timing.mpc_dt_s)
+        elif f.duration_s > 0.0:
+            lo = min(lo, f.start_s)
+            hi = max(hi, f.start_s + f.duration_s)
+    return (lo, hi) if math.isfinite(lo) else None
+
+
+def _timeout_checks(run: RunData, uids: list[int], start: float, end: float,
+                    timeout_s: float, inner_dt: float) -> tuple[list[Check], float | None,
+                                                                float | None]:
+    """Failsafe within one inner tick of the odometry timeout; ends when odometry returns."""
+    checks: list[Check] = []
+    t_fs_all: list[float] = []
+    t_rec_all: list[float] = []
+    for u in uids:
+        odom, st = run.odom[u], run.states.get(u)
+        before = odom['t'][odom['t'] < start - EPS]
+        after = odom['t'][odom['t'] >= end - EPS]
+        gap = odom['t'][(odom['t'] >= start - EPS) & (odom['t'] < end - EPS)]
+        checks.append(Check(f'uav{u}.dropout', len(gap) == 0 and len(before) > 0,
+                            f'{len(gap)} odometry samples inside [{start:g}, {end:g}) s'))
+        if st is None or not len(before):
+            checks.append(Check(f'uav{u}.failsafe', False, 'no ControllerState or odometry'))
+            continue
+        t_last = float(before[-1])
+        expiry = t_last + timeout_s
+        t_fs = _first(st['t'], (st['t'] > t_last + EPS) & (st['mode'] == MODE_FAILSAFE)
+                      & (st['reason'] == REASON_ODOM_STALE))
+        ok = t_fs is not None and expiry - EPS < t_fs <= expiry + inner_dt + EPS
+        checks.append(Check(
+            f'uav{u}.failsafe_engages', ok,
+            f'last odometry {t_last:.3f} s, timeout at {expiry:.3f} s, MODE_FAILSAFE '
+            f'(ODOM_STALE) at {t_fs if t_fs is None else round(t_fs, 3)} s (bound: within '
+            f'{inner_dt:g} s after the timeout)'))
+        if t_fs is None:
+            continue
+        t_fs_all.append(t_fs)
+        t_back = float(after[0]) if len(after) else None
+        t_rec = _first(st['t'], (st['t'] > t_fs + EPS) & (st['mode'] != MODE_FAILSAFE))
+        ok = (t_back is not None and t_rec is not None
+              and t_back - EPS <= t_rec <= t_back + inner_dt + EPS)
+        checks.append(Check(
+            f'uav{u}.failsafe_ends', ok,
+            f'odometry back at {t_back} s, MODE_FAILSAFE left at {t_rec} s (bound: within '
+            f'{inner_dt:g} s)'))
+        if t_rec is not None:
+            t_rec_all.append(t_rec)
+    ttf = (max(t_fs_all) - start) if t_fs_all and len(t_fs_all) == len(uids) else None
+    ttr = (max(t_rec_all) - end) if t_rec_all and len(t_rec_all) == len(uids) else None
+    return checks, ttf, ttr
+
+
+def _leader(scenario: Scenario, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Return the virtual leader's position p_v(t) (SPEC §9: start_m plus the legs)."""
+    x = np.full(len(t), scenario.path_start_m[0])
+    y = np.full(len(t), scenario.path_start_m[1])
+    t0 = 0.0
+    for leg in scenario.path_legs:
+        dt = np.clip(t - t0, 0.0, leg.duration_s)
+        x = x + leg.velocity_mps[0] * dt
+        y = y + leg.velocity_mps[1] * dt
+        t0 += leg.duration_s
+    return x, y
+
+
+def slot_error(run: RunData, uid: int, lo: float, hi: float) -> float:
+    """Return the largest distance of UAV ``uid`` from its own slot on the leader over [lo, hi]."""
+    o = run.odom[uid]
+    m = (o['t'] >= lo) & (o['t'] <= hi)
+    if not m.any():
+        return math.nan
+    lx, ly = _leader(run.scenario, o['t'][m])
+    slot = run.scenario.uav(uid).slot_m
+    return float(np.max(np.hypot(o['x'][m] - lx - slot[0], o['y'][m] - ly - slot[1])))
+
+
+def _follower_checks(run: RunData, dropped: list[int], start: float, end: float) -> list[Check]:
+    """SPEC §9: while a UAV's odometry is stale, its chain follower tracks its own slot."""
+    checks = []
+    if end - start < 1.0 or run.scenario.topology != 'chain':
+        return checks
+    chain = [u for u in run.scenario.uav_ids
+             if run.switch_time(u) is None or run.switch_time(u) > end]
+    for u in dropped:
+        if u not in chain or chain.index(u) + 1 >= len(chain):
+            continue
+        f = chain[chain.index(u) + 1]
+        if f in dropped:
+            continue
+        err_f = slot_error(run, f, start + 0.5, end)
+        err_u = slot_error(run, u, end - 0.1, end + 0.5)
+        checks.append(Check(
+            f'uav{f}.tracks_own_slot', err_f <= 0.05,
+            f'UAV{f} (follower of UAV{u}) within {err_f:.3f} m of its own slot during the '
+            f'dropout (bound 0.05 m) while UAV{u}, holding, was {err_u:.3f} m from its slot'))
+    return checks
+
+
+def _read_packets(bag: Path) -> dict[int, set[int]]:
+    from uav_tactics_tools.bagio import read_messages
+    boots: dict[int, set[int]] = {}
+    for _topic, _ts, msg in read_messages(bag, ['/target_packets']):
+        if msg.hops == 0:
+            boots.setdefault(int(msg.sender_id), set()).add(int(msg.boot_id))
+    return boots
+
+
+def _diag_counts(bag: Path, key: str) -> dict[str, float]:
+    """Return the last value of diagnostics ``key`` per status name."""
+    from uav_tactics_tools.bagio import read_messages
+    out: dict[str, float] = {}
+    for _topic, _ts, msg in read_messages(bag, ['/diagnostics']):
+        for status in msg.status:
+            for kv in status.values:
+                if kv.key == key:
+                    try:
+                        out[status.name] = float(kv.value)
+                    except ValueError:
+                        pass
+    return out
+
+
+def _kind_checks(run: RunData, bag: Path, summary: dict[str, Any], timeout_s: float,
+                 inner_dt: float, max_solver_failures: int) -> tuple[list[Check], float | None,
+                                                                     float | None]:
+    sc = run.scenario
+    checks: list[Check] = []
+    ttf: float | None = None
+    ttr: float | None = None
+    for f in sc.faults:
+        uids = list(f.uav_ids or sc.uav_ids)
+        if f.kind == 'mocap_dropout':
+            end = f.start_s + f.duration_s
+            c, a, b = _timeout_checks(run, uids, f.start_s, end, timeout_s, inner_dt)
+            checks += c + _follower_checks(run, uids, f.start_s, end)
+            ttf, ttr = a, b
+        elif f.kind == 'packet_loss':
+            for u in sc.uav_ids:
+                tac = run.tactics[u]
+                known = tac['known'] > 0.5
+                first = np.flatnonzero(known)
+                lost = int(np.count_nonzero(~known[first[0]:])) if len(first) else -1
+                checks.append(Check(f'uav{u}.target_kept', lost == 0,
+                                    f'{lost} decision ticks without the target after it was '
+                                    'first known (30% loss must not lose it)'))
+            dropped = _diag_counts(bag, 'fault_dropped/target_packets')
+            total = sum(dropped.values())
+            checks.append(Check('packets_dropped', total > 0,
+                                f'receive-path fault dropped {total:g} packet copies '
+                                f'({dropped})'))
+        elif f.kind == 'kill_node':
+            node = str(f.value('node', 'mpc_controller'))
+            kills = _events(summary, 'kill')
+            resp = _events(summary, 'respawn')
+            checks.append(Check('killed_and_respawned', len(kills) == len(uids) == len(resp),
+                                f'{len(kills)} kills, {len(resp)} respawns of {node}'))
+            if not kills or not resp:
+                continue
+            t_kill, t_resp = kills[0]['t_s'], resp[-1]['t_s']
+            for u in uids:
+                if node == 'tactic_decision':
+                    tac = run.tactics[u]
+                    before = tac['tactic'][tac['t'] < t_kill]
+                    after_m = tac['t'] > t_resp
+                    want = int(before[-1]) if len(before) else FORMATION
+                    got = tac['tactic'][after_m]
+                    ok = len(got) > 0 and bool(np.all(got == want))
+                    checks.append(Check(f'uav{u}.tactic_resumed', ok,
+                                        f'tactic {want} before the kill, after the respawn '
+                                        f'{sorted(set(got.astype(int).tolist()))}'))
+                    t_back = _first(tac['t'], after_m)
+                    boots = _read_packets(bag).get(u, set())
+                    checks.append(Check(f'uav{u}.new_boot_id', len(boots) >= 2,
+                                        f'{len(boots)} boot_ids of sender {u} on '
+                                        '/target_packets'))
+                else:
+                    st = run.states[u]
+                    before = st['mode'][st['t'] < t_kill]
+                    want = int(before[-1]) if len(before) else MODE_HOVER
+                    m = (st['t'] >= t_resp - EPS) & (st['mode'] != MODE_FAILSAFE) & (
+                        st['mode'] != MODE_HOVER)
+                    t_back = _first(st['t'], m)
+                    mode_after = int(st['mode'][np.flatnonzero(m)[0]]) if t_back else -1
+                    ok = t_back is not None and (mode_after == want or {
+                        mode_after, want} <= {2, 3})
+                    checks.append(Check(f'uav{u}.controller_resumed', ok,
+                                        f'mode {want} before the kill, {mode_after} at '
+                                        f'{t_back} s after the respawn at {t_resp:.2f} s'))
+                if t_back is not None:
+                    ttr = max(ttr or 0.0, t_back - t_kill)
+        elif f.kind == 'solver_failure':
+            ticks = int(f.value('ticks', 3))
+            for u in uids:
+                st = run.states[u]
+                bad = st['solver_ok'] < 0.5
+                n_bad = int(np.count_nonzero(bad))
+                checks.append(Check(f'uav{u}.forced_failures', n_bad == ticks,
+                                    f'{n_bad} MPC ticks with solver_ok false (forced: {ticks})'))
+                t_first = _first(st['t'], bad)
+                t_fs = _first(st['t'], (st['mode'] == MODE_FAILSAFE)
+                              & (st['reason'] == REASON_SOLVER_FAILED))
+                if ticks >= max_solver_failures:
+                    want = (t_first + (max_solver_failures - 1) * sc.timing.mpc_dt_s
+                            if t_first is not None else math.nan)
+                    ok = t_fs is not None and abs(t_fs - want) <= inner_dt + EPS
+                    checks.append(Check(f'uav{u}.failsafe_engages', ok,
+                                        f'MODE_FAILSAFE (SOLVER_FAILED) at {t_fs} s, expected '
+                                        f'at the {max_solver_failures}th failure, {want:.2f} s'))
+                    if t_fs is not None:
+                        t_rec = _first(st['t'], (st['t'] > t_fs) & (st['mode'] != MODE_FAILSAFE))
+                        t_end = t_first + ticks * sc.timing.mpc_dt_s
+                        ok = t_rec is not None and abs(t_rec - t_end) <= inner_dt + EPS
+                        checks.append(Check(f'uav{u}.failsafe_ends', ok,
+                                            f'MODE_FAILSAFE left at {t_rec} s, first good '
+                                            f'solve due at {t_end:.2f} s'))
+                        ttf = t_fs - f.start_s
+                        if t_rec is not None:
+                            ttr = t_rec - t_end
+                else:
+                    checks.append(Check(f'uav{u}.no_failsafe', t_fs is None,
+                                        f'{ticks} failures < max_solver_failures '
+                                        f'{max_solver_failures}: no failsafe (got {t_fs})'))
+    return checks, ttf, ttr
+
+
+def _flee_checks(run: RunData, sc: Scenario) -> tuple[list[Check], float | None]:
+    """Check a target faster than max_speed_mps: followed at the limit, lost, released."""
+    checks: list[Check] = []
+    fast = [t for t in sc.targets if math.hypot(*t.velocity_mps) > sc.max_speed_mps]
+    if not fast:
+        return checks, None
+    tgt = fast[0]
+    enc = [u for u in sc.uav_ids if run.switch_time(u) is not None]
+    checks.append(Check('switched', len(enc) >= 1, f'UAVs that encircled: {enc}'))
+    if not enc:
+        return checks, None
+    u = enc[0]
+    ts = run.switch_time(u)
+    tac = run.tactics[u]
+    rel = _first(tac['t'], (tac['t'] > ts) & (tac['tactic'] == FORMATION))
+    o = run.odom[u]
+    m = (o['t'] >= ts) & (o['t'] <= (rel if rel is not None else run.end_s))
+    vmax = float(np.max(np.hypot(o['vx'][m], o['vy'][m]))) if m.any() else math.nan
+    v_all = float(np.max(np.hypot(o['vx'], o['vy'])))
+    sp = run.setpoints[u]
+    dt = np.diff(sp['t'])
+    step = np.hypot(np.diff(sp['x']), np.diff(sp['y']))
+    ok_dt = dt > 0
+    sp_speed = float(np.max(step[ok_dt] / dt[ok_dt])) if ok_dt.any() else math.nan
+    # The limit is on the vehicle's ground speed (SPEC §9); the position setpoint itself moves
+    # at MPC ticks within the controller's last-resort rate limit (max_setpoint_speed_mps).
+    checks.append(Check(f'uav{u}.speed_limit', v_all <= sc.max_speed_mps * 1.02,
+                        f'ground speed max {v_all:.3f} m/s over the run (limit '
+                        f'{sc.max_speed_mps} m/s); setpoint rate max {sp_speed:.2f} m/s'))
+    checks.append(Check(f'uav{u}.follows_at_limit', vmax >= 0.8 * sc.max_speed_mps,
+                        f'ground speed reached {vmax:.3f} m/s (>= 80% of the limit)'))
+    # Last time any UAV had the target within its sensing radius (ground truth).
+    tt = run.targets[tgt.target_id]
+    last_in = -math.inf
+    for v in sc.uav_ids:
+        ov = run.odom[v]
+        d = np.hypot(np.interp(tt['t'], ov['t'], ov['x']) - tt['x'],
+                     np.interp(tt['t'], ov['t'], ov['y']) - tt['y'])
+        inside = np.flatnonzero(d <= sc.decision.sensing_radius_m)
+        if len(inside):
+            last_in = max(last_in, float(tt['t'][inside[-1]]))
+    expect = last_in + sc.decision.target_timeout_s
+    dec = sc.timing.decision_dt_s
+    ok = rel is not None and expect - dec - EPS <= rel <= expect + 2 * dec + EPS
+    checks.append(Check(f'uav{u}.latch_released', ok,
+                        f'target last inside a sensing radius at {last_in:.2f} s; latch released '
+                        f'(FORMATION) at {rel} s, expected target_timeout_s '
+                        f'{sc.decision.target_timeout_s} s later'))
+    if rel is None:
+        return checks, None
+    # Rejoin: the UAV approaches its slot; it rejoins once within 0.2 m (SPEC §9).
+    err_rel = slot_error(run, u, rel, rel + 0.1)
+    m = o['t'] >= rel
+    lx, ly = _leader(sc, o['t'][m])
+    slot = sc.uav(u).slot_m
+    err = np.hypot(o['x'][m] - lx - slot[0], o['y'][m] - ly - slot[1])
+    t_join = _first(o['t'][m], err <= 0.2)
+    checks.append(Check(f'uav{u}.rejoins_slot', t_join is not None,
+                        f'{err_rel:.2f} m from its slot at the release, within 0.2 m at {t_join} '
+                        f's (end: {err[-1]:.3f} m)'))
+    return checks, (t_join - rel) if t_join is not None else None
+
+
+def _mpc_param(root: Path, name: str, default: float) -> float:
+    try:
+        data = yaml.safe_load((root / 'config' / 'mpc_controller.yaml').read_text())
+        return float(data['/**']['ros__parameters'].get(name, default))
+    except (OSError, KeyError, TypeError, ValueError, yaml.YAMLError):
+        return default
+
+
+def analyse(bag: Path, summary: dict[str, Any], root: Path, short: bool = False,
+            scenario: Scenario | None = None) -> FaultOutcome:
+    """
+    Judge one fault run from its bag and its launch summary.
+
+    Parameters
+    ----------
+    bag
+        The run's bag.
+    summary
+        The launcher's ``launch.json`` (kill and respawn events, outcome).
+    root
+        Workspace root (config/mpc_controller.yaml: odometry timeout, solver-failure limit).
+    short
+        A CI window: skip the criteria whose params say ``full_only: true``.
+    scenario
+        Default: the one stored in the bag.
+
+    """
+    run = load_run(bag, scenario)
+    sc = run.scenario
+    inner_dt = 1.0 / sc.timing.inner_rate_hz
+    timeout_s = _mpc_param(root, 'odom_timeout_s', 0.1)
+    max_fail = int(_mpc_param(root, 'max_solver_failures', 8))
+    checks = [Check('launcher', bool(summary.get('ok')),
+                    f'launcher outcome {summary.get("outcome")}, failures '
+                    f'{summary.get("failures")}')]
+    box = evaluate_one(Criterion('BOX', 'every setpoint finite and inside the setpoint box'),
+                       run)[0]
+    sep = evaluate_one(Criterion('SEP', 'no two UAVs closer than 0.6 m',
+                                 (('min_separation_m', 0.6),)), run)[0]
+    checks.append(Check('setpoints_valid', box.passed, f'{box.value:g} invalid ({box.note}), '
+                        'whole run'))
+    checks.append(Check('separation', sep.passed, f'min {sep.value:.3f} m ({sep.note}), whole '
+                        'run'))
+    kind_checks, ttf, ttr = _kind_checks(run, bag, summary, timeout_s, inner_dt, max_fail)
+    checks += kind_checks
+    flee, t_join = _flee_checks(run, sc)
+    checks += flee
+    if t_join is not None:
+        ttr = t_join
+    window = fault_window(sc, summary)
+    judged = run
+    if window is not None:
+        judged = run.excluding(window[0], window[1] + RECOVERY_MARGIN_S)
+    results: list[CriterionResult] = []
+    skipped = []
+    for c in sc.criteria:
+        if short and c.param('full_only', False):
+            skipped.append(c.criterion_id)
+            continue
+        results += evaluate_one(c, judged)
+    return FaultOutcome(scenario=sc.name, description=sc.description,
+                        tier='short' if short else 'full', mission_s=run.end_s,
+                        window_s=window, time_to_failsafe_s=ttf, time_to_recover_s=ttr,
+                        min_separation_m=sep.value, checks=checks, criteria=results,
+                        skipped_criteria=skipped)
+
+
+# ---- the table ---------------------------------------------------------------------------------
+
+def _num(value: float | None, unit: str) -> str:
+    if value is None or not math.isfinite(value):
+        return '-'
+    return f'{value:.2f} {unit}'
+
+
+def write_table(outcomes: list[dict[str, Any]], path: Path, header: str = '') -> str:
+    """Write the campaign table (markdown) from ``fault.json`` documents; return the text."""
+    lines = ['# Fault-injection campaign', '',
+             '<!-- generated by scripts/fault_campaign.py from the runs; never edit by hand -->',
+             '']
+    if header:
+        lines += [header, '']
+    lines += ['| scenario | fault | tier | sim time | time to failsafe | time to recover | '
+              'min separation | checks | criteria | result |',
+              '|---|---|---|---|---|---|---|---|---|---|']
+    for o in outcomes:
+        n_ok = sum(1 for c in o['checks'] if c['passed'])
+        c_ok = sum(1 for c in o['criteria'] if c['pass'])
+        lines.append(
+            f'| `{o["scenario"]}` | {o["description"].removeprefix("Fault: ")} | {o["tier"]} | '
+            f'{o["mission_s"]:.0f} s | {_num(o["time_to_failsafe_s"], "s")} | '
+            f'{_num(o["time_to_recover_s"], "s")} | {_num(o["min_separation_m"], "m")} | '
+            f'{n_ok}/{len(o["checks"])} | {c_ok}/{len(o["criteria"])}'
+            + (f' (skipped {", ".join(o["skipped_criteria"])})' if o['skipped_criteria'] else '')
+            + f' | {"pass" if o["passed"] else "FAIL"} |')
+    lines += ['', "Time to failsafe: from the fault's start to MODE_FAILSAFE in ControllerState. "
+              "Time to recover: from the fault's end (a killed node: its kill) to normal "
+              'operation (failsafe left, the respawned node back in its mode, or the latch '
+              'released UAV within 0.2 m of its slot). Criteria are judged outside the window '
+              f"from the fault's start to {RECOVERY_MARGIN_S:g} s after its recovery; BOX and "
+              'SEP over the whole run.', '']
+    for o in outcomes:
+        bad = [c for c in o['checks'] if not c['passed']] + [
+            {'name': c['id'], 'detail': f'{c["value"]} {c["op"]} {c["bound"]}'}
+            for c in o['criteria'] if not c['pass']]
+        lines.append(f'- `{o["scenario"]}`: ' + ('; '.join(
+            f'{c["name"]}: {c["detail"]}' for c in o['checks'] if c['name'] not in (
+                'launcher', 'setpoints_valid', 'separation')) or 'safety checks only'))
+        for c in bad:
+            lines.append(f'  - FAILED {c["name"]}: {c["detail"]}')
+    text = '\n'.join(lines) + '\n'
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    Path(path).write_text(text, encoding='utf-8')
+    return text
+
+
+def load_outcome(path: Path) -> dict[str, Any]:
+    """Read one ``fault.json``."""
+    return json.loads(Path(path).read_text(encoding='utf-8'))
+
+
+def scenario_names(root: Path) -> list[str]:
+    """Return the fault scenarios of ``config/scenarios/fault_*.yaml``, sorted."""
+    return sorted(p.stem for p in (root / 'config' / 'scenarios').glob('fault_*.yaml'))
+
+
+def is_hil(path: Path) -> bool:
+    """Return True for a HIL-tier scenario (a ``gumstix_drop`` fault: the sim has no Gumstix)."""
+    return any(f.kind == 'gumstix_drop' for f in load_scenario(path).faults)
