@@ -20,6 +20,7 @@ from typing import Any, Iterable
 
 from uav_tactics_control.scenario import (load_scenario, Scenario, scenario_from_dict,
                                           ScenarioError)
+from uav_tactics_decision.auth import AuthError, load_keys, make_key_file
 import yaml
 
 __all__ = [
@@ -69,6 +70,10 @@ class LaunchOptions:
     hil: bool = False
     lab_config: Path | None = None
     split_s: float = DEFAULT_SPLIT_S
+    authenticate: bool | None = None
+    """Target packet authentication; None: on in the lab (and HIL), off in the sim."""
+    keys_file: Path | None = None
+    """Key file; None: ``config/keys/lab_keys.yaml`` in the lab, a new run key file otherwise."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -293,6 +298,9 @@ def load_lab_config(path: Path, uav_ids: Iterable[int]) -> dict[str, Any]:
         data = yaml.safe_load(Path(path).read_text(encoding='utf-8'))
     except OSError as exc:
         raise LaunchError(f'{path}: cannot read the lab file: {exc.strerror}') from None
+    except UnicodeDecodeError as exc:
+        raise LaunchError(f'{path}: not a UTF-8 text file: {exc.reason} at byte '
+                          f'{exc.start}') from None
     except yaml.YAMLError as exc:
         raise LaunchError(f'{path}: not valid YAML: {exc}') from None
     if not isinstance(data, dict):
@@ -405,6 +413,38 @@ def _git_commit(root: Path) -> str:
     return (commit or 'unknown') + ('-dirty' if dirty else '')
 
 
+def _packet_keys(options: LaunchOptions, root: Path, run_dir: Path, uav_ids: Iterable[int],
+                 write: bool) -> tuple[bool, str]:
+    """
+    Return ``(require_authentication, packet_keys_file)`` of the decision nodes (issue 7).
+
+    On in the lab unless ``--no-authenticate``, off in the sim unless ``--authenticate``. A real
+    lab uses its shared key file (``--keys``, default ``config/keys/lab_keys.yaml``, made once
+    with ``scripts/make_keys.py``); HIL and sim runs get a new key file ``<run>/keys.yaml``
+    (mode 0600) unless ``--keys`` names one.
+    """
+    on = options.lab if options.authenticate is None else bool(options.authenticate)
+    if not on:
+        return False, ''
+    path = options.keys_file
+    if path is None and options.lab and not options.hil:
+        path = root / 'config' / 'keys' / 'lab_keys.yaml'
+    if path is not None:
+        path = path.resolve()
+        try:
+            load_keys(path)
+        except AuthError as exc:
+            raise LaunchError(f'{exc} (make the lab key file with scripts/make_keys.py --uavs N '
+                              f'--out {path}, or pass --no-authenticate; docs/security.md)'
+                              ) from None
+        return True, str(path)
+    path = run_dir / 'keys.yaml'
+    if write:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        make_key_file(path, list(uav_ids))
+    return True, str(path)
+
+
 def prepare_run(options: LaunchOptions, root: Path | None = None,
                 write: bool = True) -> RunPlan:
     """
@@ -472,6 +512,7 @@ def prepare_run(options: LaunchOptions, root: Path | None = None,
                               executable=_exe(root, 'qball_driver', 'sim'),
                               config_files=_config(root, 'sim.yaml'), params=sim_params,
                               group='sim'))
+    require_auth, keys_file = _packet_keys(options, root, run_dir, uav_ids, write)
     for i in uav_ids:
         if f'uav{i}' not in selected:
             continue
@@ -492,7 +533,9 @@ def prepare_run(options: LaunchOptions, root: Path | None = None,
         nodes.append(NodeSpec(
             name='tactic_decision', namespace=ns, package='uav_tactics_decision',
             executable=_exe(root, 'uav_tactics_decision', 'tactic_decision'),
-            config_files=_config(root, 'tactic_decision.yaml'), params=per, group=f'uav{i}'))
+            config_files=_config(root, 'tactic_decision.yaml'),
+            params=(*per, ('require_authentication', require_auth),
+                    ('packet_keys_file', keys_file)), group=f'uav{i}'))
     record_dir = options.record_dir.resolve() if options.record_dir is not None else None
     if record_dir is not None and 'recorder' in selected:
         if record_dir.exists():

@@ -51,6 +51,13 @@ def build_parser(lab: bool) -> argparse.ArgumentParser:
                        help='lab file (default config/lab.yaml, with --hil config/lab_hil.yaml)')
         p.add_argument('--hil', action='store_true',
                        help='run against fake_motive and one fake_gumstix per UAV on 127.0.0.1')
+    p.add_argument('--authenticate', action=argparse.BooleanOptionalAction, default=None,
+                   help='sign and require HMAC tags on target packets (docs/security.md; '
+                        'default: on in the lab, off in the sim)')
+    p.add_argument('--keys', type=Path, default=None, metavar='FILE',
+                   help="key file of target packet authentication (default: the lab's "
+                        'config/keys/lab_keys.yaml; with --hil or in the sim a new run key '
+                        'file <run>/keys.yaml)')
     p.add_argument('--record', type=Path, default=None, metavar='DIR',
                    help='record every topic into the rosbag2 bag DIR (must not exist)')
     p.add_argument('--split-s', type=float, default=10.0,
@@ -83,7 +90,8 @@ def _options(args: argparse.Namespace, lab: bool, root: Path) -> LaunchOptions:
         scenario=args.scenario, run_dir=run_dir, uavs=args.uavs, duration_s=args.duration,
         speed=None if lab else args.speed, record_dir=args.record,
         only=parse_only(args.only), lab=lab, hil=bool(getattr(args, 'hil', False)),
-        lab_config=getattr(args, 'lab_config', None), split_s=args.split_s)
+        lab_config=getattr(args, 'lab_config', None), split_s=args.split_s,
+        authenticate=args.authenticate, keys_file=args.keys)
 
 
 def _kill_faults(plan: RunPlan) -> list[dict[str, Any]]:
@@ -251,7 +259,7 @@ def _run(plan: RunPlan, env: dict[str, str], args: argparse.Namespace) -> int:
         failures.append(str(exc))
         outcome = 'error'
     finally:
-        killed = sup.stop_all(args.grace)
+        killed = sup.stop_all(args.grace, last=('recorder',))
         for key in killed:
             failures.append(f'{key} needed SIGKILL')
         if probe is not None:
