@@ -527,6 +527,9 @@ def load_scenario(path: str | Path) -> Scenario:
         text = Path(path).read_text(encoding='utf-8')
     except OSError as exc:
         raise ScenarioError(f'{source}: cannot read the scenario file: {exc.strerror}') from None
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f'{source}: not a UTF-8 text file: {exc.reason} at byte '
+                            f'{exc.start}') from None
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:

@@ -194,7 +194,7 @@ def load_keys(path: str | Path) -> KeyRing:
                         f'(mode {stat.S_IMODE(st.st_mode):04o}; run chmod 600 {source})')
     try:
         data = yaml.safe_load(Path(path).read_text(encoding='utf-8'))
-    except (OSError, yaml.YAMLError) as exc:
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
         raise AuthError(f'{source}: not a readable YAML key file: {exc}') from None
     if not isinstance(data, Mapping):
         raise AuthError(f'{source}: top level must be a mapping')
