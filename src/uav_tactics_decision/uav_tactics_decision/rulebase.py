@@ -240,10 +240,17 @@ def load_rulebase(path: str | Path) -> RuleBase:
         data = yaml.safe_load(p.read_text(encoding='utf-8'))
     except OSError as exc:
         raise RuleBaseError(f'{p}: cannot read the rule base file: {exc.strerror}') from None
+    except UnicodeDecodeError as exc:
+        raise RuleBaseError(f'{p}: not a UTF-8 text file: {exc.reason} at byte '
+                            f'{exc.start}') from None
     except yaml.YAMLError as exc:
         raise RuleBaseError(f'{p}: not valid YAML: {exc}') from None
     if not isinstance(data, dict):
         raise RuleBaseError(f'{p}: the rule base must be a YAML mapping')
+    unknown = sorted(set(map(str, data)) - set(_REQUIRED_KEYS)
+                     - {'rule_order', 'training_summary'})
+    if unknown:
+        raise RuleBaseError(f'{p}: key {unknown[0]!r}: unknown')
 
     def bad(key: str, problem: str) -> RuleBaseError:
         return RuleBaseError(f'{p}: key {key!r}: {problem}')
