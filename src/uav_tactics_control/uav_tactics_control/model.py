@@ -22,6 +22,10 @@ MODEL_NAMES = ('R1', 'literal', 'R2')
 _FIELDS = ('a_x', 'b_x', 'k_x', 'a_y', 'b_y', 'k_y', 'altitude_tau_s')
 
 
+class ModelError(ValueError):
+    """A models file that cannot be used; the message names the file and the key."""
+
+
 def default_models_path() -> Path | None:
     """
     Return the repository's ``config/models.yaml`` found above this file, or None.
@@ -128,12 +132,25 @@ class PlantModel:
             if path is None:
                 raise FileNotFoundError(
                     'config/models.yaml not found above the module; pass path= or use from_dict()')
-        with open(path, encoding='utf-8') as stream:
-            data = yaml.safe_load(stream)
-        models = data.get('models', {}) if isinstance(data, dict) else {}
-        if name not in models:
-            raise ValueError(f'model {name!r} not in {str(path)!r}; known: {sorted(models)}')
-        return cls.from_dict(dict(models[name]))
+        try:
+            with open(path, encoding='utf-8') as stream:
+                data = yaml.safe_load(stream)
+        except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+            raise ModelError(f'{path}: cannot read the models file: {exc}') from None
+        if not isinstance(data, dict):
+            raise ModelError(f'{path}: top level must be a mapping')
+        unknown = sorted(set(map(str, data)) - {'format_version', 'default', 'models'})
+        if unknown:
+            raise ModelError(f'{path}: unknown key {unknown[0]!r}')
+        models = data.get('models', {})
+        if not isinstance(models, dict) or name not in models:
+            known = sorted(map(str, models)) if isinstance(models, dict) else []
+            raise ModelError(f'model {name!r} not in {str(path)!r} (key models.{name}); '
+                             f'known: {known}')
+        try:
+            return cls.from_dict(dict(models[name]))
+        except (TypeError, ValueError) as exc:
+            raise ModelError(f'{path}: key models.{name}: {exc}') from None
 
     def perturbed(self, scale_per_axis: tuple[float, float],
                   damping_scale_per_axis: tuple[float, float] = (1.0, 1.0)) -> 'PlantModel':
