@@ -19,6 +19,7 @@ import subprocess
 import sys
 import time
 
+from uav_tactics_tools.fault_hil import start_gumstix_faults
 from uav_tactics_tools.faults import (analyse, fallback_rulebase, is_hil, load_outcome,
                                       prepare_fault_run, scenario_names, write_table)
 from uav_tactics_tools.launcher import (default_root, LaunchError, LaunchOptions,
@@ -37,7 +38,7 @@ SHORT_S = {
     'fault_kill_decision': 30.0,
     'fault_kill_controller': 30.0,
     'fault_solver_failure': 30.0,
-    'fault_fleeing_target': 60.0,
+    'fault_fleeing_target': 45.0,
 }
 
 
@@ -60,10 +61,10 @@ def run_one(name: str, out: Path, short: bool, hil: bool) -> int:
     """Run and judge one scenario in this process; return 0 when it passes."""
     from uav_tactics_tools import runner
     root = default_root()
-    run_dir = out / name
+    run_dir = out / Path(name).stem
     if run_dir.exists():
         raise SystemExit(f'fault_campaign: {run_dir} exists (runs are never overwritten)')
-    scen = _scenario_copy(root, name, out / '_scenarios' / name)
+    scen = _scenario_copy(root, name, out / '_scenarios' / Path(name).stem)
     duration = SHORT_S.get(name) if short else None
     options = LaunchOptions(scenario=str(scen), run_dir=run_dir, duration_s=duration,
                             record_dir=run_dir / 'bag', lab=hil, hil=hil)
@@ -77,7 +78,15 @@ def run_one(name: str, out: Path, short: bool, hil: bool) -> int:
         os.environ[k] = env[k]
     args = argparse.Namespace(startup_timeout=60.0, stall_timeout=60.0, grace=5.0, quiet=True)
     t0 = time.monotonic()
-    runner._run(plan, env, args)
+    drops_file = run_dir / 'gumstix_drops.json'
+    drops = json.loads(drops_file.read_text(encoding='utf-8')) if drops_file.exists() else []
+    stop = start_gumstix_faults(drops, run_dir) if drops else None
+    try:
+        runner._run(plan, env, args)
+    finally:
+        if stop is not None:
+            stop.set()
+            time.sleep(0.5)
     summary = json.loads((run_dir / 'launch.json').read_text(encoding='utf-8'))
     outcome = analyse(run_dir / 'bag', summary, root, short=short)
     doc = outcome.as_json()
@@ -129,7 +138,7 @@ def main(argv: list[str]) -> int:
         cmd += ['--one-hil'] if hil else []
         rc = subprocess.call(cmd)
         status = status or rc
-        fj = sub / name / 'fault.json'
+        fj = sub / Path(name).stem / 'fault.json'
         if fj.exists():
             docs.append(load_outcome(fj))
         else:

@@ -153,6 +153,47 @@ def _hil_fault_events(scenario: Scenario, plan: RunPlan) -> list[tuple[float, by
     return events
 
 
+def _gumstix_proxies(scenario: Scenario, nodes: list[Any]) -> tuple[list[Any],
+                                                                    list[dict[str, Any]]]:
+    """
+    Route each ``gumstix_drop`` UAV's Gumstix link through a cuttable proxy (HIL tier).
+
+    The side that connects (the driver in the client role, else the fake_gumstix) is pointed at
+    the proxy's port (:func:`uav_tactics_tools.fault_hil.proxy_port`); the proxy connects to
+    the original port. Returns the nodes and the drops for
+    :func:`uav_tactics_tools.fault_hil.start_gumstix_faults`.
+    """
+    from uav_tactics_tools.fault_hil import proxy_port
+    drops: list[dict[str, Any]] = []
+    out = list(nodes)
+    for f in scenario.faults:
+        if f.kind != 'gumstix_drop':
+            continue
+        for uid in f.uav_ids or scenario.uav_ids:
+            ns = f'/uav{uid}'
+            drivers = [n for n in out if n.namespace == ns and n.name == 'qball_driver']
+            if not drivers:
+                continue
+            driver = drivers[0]
+            connects = driver.param('gumstix_role', 'client') == 'client'
+            port = int(str(driver.param('gumstix_uri')).rsplit(':', 1)[1])
+            drops.append({'uav_id': uid, 'target_port': port, 'start_s': f.start_s,
+                          'duration_s': f.duration_s, 'driver_connects': connects})
+            proxy = f'tcpip://127.0.0.1:{proxy_port(uid)}'
+            for k, n in enumerate(out):
+                if n.namespace != ns:
+                    continue
+                if n.name == 'qball_driver' and connects:
+                    params = dict(n.params)
+                    params['gumstix_uri'] = proxy
+                    out[k] = dataclasses.replace(n, params=tuple(params.items()))
+                elif n.name == 'fake_gumstix' and not connects:
+                    args = list(n.extra_args)
+                    args[args.index('--uri') + 1] = proxy
+                    out[k] = dataclasses.replace(n, extra_args=tuple(args))
+    return out, drops
+
+
 def prepare_fault_run(options: LaunchOptions, root: Path | None = None) -> RunPlan:
     """
     Plan a fault run: the launcher's plan, with the fault parameters and HIL events added.
@@ -173,6 +214,9 @@ def prepare_fault_run(options: LaunchOptions, root: Path | None = None) -> RunPl
     hil = list(plan.hil_events)
     if options.hil:
         hil += _hil_fault_events(plan.scenario, plan)
+        nodes, drops = _gumstix_proxies(plan.scenario, nodes)
+        (plan.run_dir / 'gumstix_drops.json').write_text(json.dumps(drops, indent=1),
+                                                         encoding='utf-8')
     plan = dataclasses.replace(plan, nodes=tuple(nodes), hil_events=tuple(sorted(hil)))
     tmp = plan.params_file.with_name(plan.params_file.name + '.tmp')
     tmp.write_text(yaml.safe_dump(params_document(plan.nodes), sort_keys=True), encoding='utf-8')
@@ -329,6 +373,23 @@ def _diag_counts(bag: Path, key: str) -> dict[str, float]:
     return out
 
 
+def _gumstix_checks(bag: Path, uids: list[int]) -> list[Check]:
+    """HIL: the proxy cut the link, the driver reconnected, and the link is up at the end."""
+    checks = []
+    path = Path(bag).parent / 'hil_faults.json'
+    doc = json.loads(path.read_text(encoding='utf-8')) if path.exists() else {'events': []}
+    connects = _diag_counts(bag, 'gumstix/connects')
+    for u in uids:
+        cuts = [e for e in doc['events'] if e.get('uav_id') == u]
+        checks.append(Check(f'uav{u}.gumstix_cut', len(cuts) >= 1,
+                            f'{len(cuts)} cuts of the Gumstix link ({path.name})'))
+        mine = [v for k, v in connects.items() if f'uav{u}' in k]
+        n = max(mine) if mine else 0.0
+        checks.append(Check(f'uav{u}.gumstix_reconnected', n >= 1 + len(cuts),
+                            f'driver diagnostics gumstix/connects = {n:g} at the end'))
+    return checks
+
+
 def _kind_checks(run: RunData, bag: Path, summary: dict[str, Any], timeout_s: float,
                  inner_dt: float, max_solver_failures: int) -> tuple[list[Check], float | None,
                                                                      float | None]:
@@ -397,6 +458,8 @@ def _kind_checks(run: RunData, bag: Path, summary: dict[str, Any], timeout_s: fl
                                         f'{t_back} s after the respawn at {t_resp:.2f} s'))
                 if t_back is not None:
                     ttr = max(ttr or 0.0, t_back - t_kill)
+        elif f.kind == 'gumstix_drop':
+            checks += _gumstix_checks(bag, uids)
         elif f.kind == 'solver_failure':
             ticks = int(f.value('ticks', 3))
             for u in uids:
