@@ -482,7 +482,11 @@ class QballDriverNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Run one qball_driver until Ctrl-C; exit 2 with a clear message on a bad configuration."""
-    rclpy.init(args=args)
+    try:
+        rclpy.init(args=args)
+    except RuntimeError as exc:  # rcl refused the arguments (e.g. a broken --params-file)
+        print(f'qball_driver: invalid arguments: {exc}', file=sys.stderr)
+        return 2
     node = None
     status = 0
     try:

@@ -776,7 +776,11 @@ class SimNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Run the sim until the end of the mission (exit 0), Ctrl-C, or a configuration error."""
-    rclpy.init(args=args)
+    try:
+        rclpy.init(args=args)
+    except RuntimeError as exc:  # rcl refused the arguments (e.g. a broken --params-file)
+        print(f'sim: invalid arguments: {exc}', file=sys.stderr)
+        return 2
     node = None
     status = 0
     try:

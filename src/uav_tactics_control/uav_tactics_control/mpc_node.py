@@ -816,7 +816,11 @@ def _default_models_file() -> str | None:
 
 def main(args: list[str] | None = None) -> int:
     """Run one mpc_controller node until shutdown (Jazzy idiom, STYLE.md §0.1)."""
-    rclpy.init(args=args)
+    try:
+        rclpy.init(args=args)
+    except RuntimeError as exc:  # rcl refused the arguments (e.g. a broken --params-file)
+        print(f'mpc_controller: invalid arguments: {exc}', file=sys.stderr)
+        return 1
     node = None
     status = 0
     try:

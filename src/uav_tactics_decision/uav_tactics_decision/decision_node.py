@@ -53,6 +53,7 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from std_msgs.msg import Header
@@ -918,7 +919,11 @@ class TacticDecisionNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Run the tactic_decision node; return 1 when its configuration is invalid."""
-    rclpy.init(args=args)
+    try:
+        rclpy.init(args=args)
+    except RuntimeError as exc:  # rcl refused the arguments (e.g. a broken --params-file)
+        print(f'tactic_decision: invalid arguments: {exc}', file=sys.stderr)
+        return 1
     node = None
     status = 0
     try:
@@ -926,8 +931,8 @@ def main(args: list[str] | None = None) -> int:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except ValueError as exc:  # ScenarioError, RuleBaseError, AuthError, a bad uav_id: refuse
-        print(f'tactic_decision: {exc}', file=sys.stderr)
+    except (ValueError, ParameterException) as exc:  # ScenarioError, RuleBaseError, AuthError,
+        print(f'tactic_decision: {exc}', file=sys.stderr)  # a bad uav_id or parameter: refuse
         status = 1
     finally:
         if node is not None:
