@@ -152,9 +152,8 @@ class FakeMotive:
             self._bodies[body_id] = Body(
                 body_id, f'target{body_id}', enu_to_motive_position(position, args.up_axis),
                 (0.0, 0.0, 0.0, 1.0), enu_to_motive_position(velocity, args.up_axis))
-        for body_id in args.untracked:
-            if body_id in self._bodies:
-                self._bodies[body_id].tracked = False
+        # Untracked through the set only: ``CTL track <id>`` must bring the body back (a target
+        # has no pose datagrams that would set its own flag again).
         self._untracked = set(args.untracked)
         if args.replay is not None:
             self._load_replay(args.replay)
