@@ -45,6 +45,12 @@ def git_commit(cwd: str | Path | None = None) -> str:
     return out.stdout.strip() or 'unknown'
 
 
+def _source_commit() -> str:
+    """Return the commit of the trainer's source tree, else of the working directory."""
+    commit = git_commit(Path(__file__).resolve().parent)
+    return commit if commit != 'unknown' else git_commit()
+
+
 def build_parser() -> argparse.ArgumentParser:
     """Return the command-line parser of train_fql."""
     p = argparse.ArgumentParser(
@@ -165,7 +171,7 @@ def main(args: list[str] | None = None) -> int:
     rulebase = RuleBase.from_q_table(
         result.q_table, learning_factors=factors, reward_mode=ns.reward_mode, seed=ns.seed,
         training_scenario=scenario, training_summary=summary,
-        git_commit=git_commit(Path(ns.out).resolve().parent))
+        git_commit=_source_commit())
     out = Path(ns.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     save_rulebase(rulebase, out)
