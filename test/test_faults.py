@@ -5,7 +5,8 @@ CI tier: a short window (SHORT_S of scripts/fault_campaign.py, 30-60 s of sim ti
 sim-tier fault scenario, one after the other, each judged from its bag by
 uav_tactics_tools.faults.analyse (valid setpoints, 0.6 m separation, failsafe timing from
 ControllerState, the fault's own expected outcome, criteria outside the fault window). The full
-tier (./scripts/test --full) runs every scenario in full, on the sim and on the HIL emulators.
+tier (./scripts/test --full) runs every scenario in full: the sim-tier ones on the sim, the
+Gumstix link drop on the HIL emulators (launch_lab.py --hil).
 Pure tests of the judgement and the run glue come first (no DDS).
 """
 
@@ -168,5 +169,6 @@ def test_fault_short_window_on_the_sim(tmp_path: Path, name: str) -> None:
 @pytest.mark.full
 @pytest.mark.ros
 @pytest.mark.parametrize('name', faults.scenario_names(ROOT))
-def test_fault_full_run_on_the_sim_and_the_hil_emulators(tmp_path: Path, name: str) -> None:
-    _campaign(tmp_path, name, '--hil', timeout_s=1800.0)
+def test_fault_full_run(tmp_path: Path, name: str) -> None:
+    # sim-tier scenarios on the sim, gumstix_drop on the HIL emulators (launch_lab.py --hil)
+    _campaign(tmp_path, name, timeout_s=1800.0)

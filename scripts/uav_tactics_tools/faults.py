@@ -558,16 +558,17 @@ def _flee_checks(run: RunData, sc: Scenario) -> tuple[list[Check], float | None]
     return checks, (t_join - rel) if t_join is not None else None
 
 
-def _mpc_param(root: Path, name: str, default: float) -> float:
+def _mpc_param(root: Path, name: str, default: float, lab: bool = False) -> float:
+    config = 'mpc_controller_lab.yaml' if lab else 'mpc_controller.yaml'
     try:
-        data = yaml.safe_load((root / 'config' / 'mpc_controller.yaml').read_text())
+        data = yaml.safe_load((root / 'config' / config).read_text())
         return float(data['/**']['ros__parameters'].get(name, default))
     except (OSError, KeyError, TypeError, ValueError, yaml.YAMLError):
         return default
 
 
 def analyse(bag: Path, summary: dict[str, Any], root: Path, short: bool = False,
-            scenario: Scenario | None = None) -> FaultOutcome:
+            scenario: Scenario | None = None, lab: bool = False) -> FaultOutcome:
     """
     Judge one fault run from its bag and its launch summary.
 
@@ -583,13 +584,15 @@ def analyse(bag: Path, summary: dict[str, Any], root: Path, short: bool = False,
         A CI window: skip the criteria whose params say ``full_only: true``.
     scenario
         Default: the one stored in the bag.
+    lab
+        A lab or HIL run: the controller settings of config/mpc_controller_lab.yaml.
 
     """
     run = load_run(bag, scenario)
     sc = run.scenario
     inner_dt = 1.0 / sc.timing.inner_rate_hz
-    timeout_s = _mpc_param(root, 'odom_timeout_s', 0.1)
-    max_fail = int(_mpc_param(root, 'max_solver_failures', 8))
+    timeout_s = _mpc_param(root, 'odom_timeout_s', 0.1, lab)
+    max_fail = int(_mpc_param(root, 'max_solver_failures', 8, lab))
     checks = [Check('launcher', bool(summary.get('ok')),
                     f'launcher outcome {summary.get("outcome")}, failures '
                     f'{summary.get("failures")}')]
