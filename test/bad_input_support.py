@@ -102,18 +102,23 @@ def now_ns() -> int:
     return time.time_ns()
 
 
-def future_stamp_ns(min_ahead_s: float) -> st.SearchStrategy[int]:
-    """Return stamps at least ``min_ahead_s`` ahead of now, up to the int32 seconds limit."""
+def future_stamp_ns(min_ahead_s: float) -> st.SearchStrategy[Callable[[], int]]:
+    """
+    Return stamps at least ``min_ahead_s`` ahead of now, up to the int32 seconds limit.
+
+    The stamps are callables evaluated when the message is built (a batch is drawn before it is
+    published, and publishing it takes seconds on a loaded machine).
+    """
     return st.one_of(
-        st.floats(min_ahead_s, 1e4).map(lambda s: int(s * NS)),
-        st.just(-1)).map(lambda d: INT32_MAX * NS + NS - 1 if d < 0 else now_ns() + d)
+        st.floats(min_ahead_s, 1e4).map(lambda s: lambda: now_ns() + int(s * NS)),
+        st.just(lambda: INT32_MAX * NS + NS - 1))
 
 
-def old_stamp_ns(min_behind_s: float) -> st.SearchStrategy[int]:
+def old_stamp_ns(min_behind_s: float) -> st.SearchStrategy[Callable[[], int]]:
     """Return stamps at least ``min_behind_s`` behind now, down to 0 and negative seconds."""
     return st.one_of(
-        st.floats(min_behind_s, 1e6).map(lambda s: now_ns() - int(s * NS)),
-        st.sampled_from([0, 1, -NS, -(2**31) * NS]))
+        st.floats(min_behind_s, 1e6).map(lambda s: lambda: now_ns() - int(s * NS)),
+        st.sampled_from([0, 1, -NS, -(2**31) * NS]).map(lambda t: lambda: t))
 
 
 def split_ns(stamp_ns: int) -> tuple[int, int]:

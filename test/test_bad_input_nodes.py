@@ -112,12 +112,13 @@ def tactic(stamp_ns: int, uav_id: int, position: tuple[float, float], value: int
 Mutation = Callable[[object], object]
 
 
-def set_stamp(field: str, stamp: int) -> Mutation:
+def set_stamp(field: str, stamp: int | Callable[[], int]) -> Mutation:
+    """Set a stamp field; a callable stamp is evaluated when the message is built."""
     def apply(msg: object) -> object:
         target = msg
         for part in field.split('.'):
             target = getattr(target, part)
-        target.sec, target.nanosec = split_ns(stamp)
+        target.sec, target.nanosec = split_ns(stamp() if callable(stamp) else stamp)
         return msg
     return apply
 
@@ -794,18 +795,21 @@ def decision(ros_context: Context, tmp_path_factory: pytest.TempPathFactory
         g.close()
 
 
-def _decision_odom_causes() -> dict[str, tuple[str, ...] | None]:
+def _decision_odom_causes(own: bool) -> dict[str, tuple[str, ...] | None]:
+    # Own odometry: ahead of the clock or older than the newest sample is rejected; a target's
+    # stamps are not judged (a stale target sample only makes stale packets).
     return {'non_finite_position': ('non_finite',), 'non_finite_orientation_or_twist': None,
             'frame_id': ('wrong_frame',), 'child_frame_id': None, 'bad_quaternion': None,
-            'stamp_future': None, 'stamp_old': None,
+            'stamp_future': ('stamp_future',) if own else None,
+            'stamp_old': ('stamp_backwards',) if own else None,
             'malformed_cdr': ('malformed', 'wrong_frame', 'non_finite', 'stamp_future',
                               'stamp_backwards'),
             # Junk that still parses (stamp 0, any child frame) is a valid target sample.
             'malformed_cdr_may_accept': ()}
 
 
-DECISION_ODOM_KINDS = odom_kinds('uav2/base_link', _decision_odom_causes())
-TARGET_ODOM_KINDS = odom_kinds('target1/base_link', _decision_odom_causes())
+DECISION_ODOM_KINDS = odom_kinds('uav2/base_link', _decision_odom_causes(True))
+TARGET_ODOM_KINDS = odom_kinds('target1/base_link', _decision_odom_causes(False))
 DECISION_PEER_TACTIC_KINDS = tactic_kinds(1, ('wrong_frame',), ('wrong_uav_id',),
                                           ('bad_tactic',), ('non_finite',), False) + [
     Kind('distance_infinite', st.sampled_from([math.inf, -math.inf]).map(
