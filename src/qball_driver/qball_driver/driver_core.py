@@ -532,7 +532,7 @@ class BodyTracker:
             self.state = TrackState.TRACKED
             self.reason = LossReason.NONE
             return TrackEvent('acquired')
-        lost_for = now_mono_s - (self._lost_since_mono_s or now_mono_s)
+        lost_for = max(0.0, now_mono_s - (self._lost_since_mono_s or now_mono_s))
         self.state = TrackState.TRACKED
         self.reason = LossReason.NONE
         self._lost_since_mono_s = None

@@ -360,6 +360,9 @@ class QballDriverNode(Node):
                 throttle_duration_sec=1.0)
 
     def _on_link_tick(self) -> None:
+        # Frames that arrived but wait for the executor are not missing: process them before
+        # judging the timeout (a busy executor must not declare a false mocap loss).
+        self._on_frames()
         now = time.monotonic()
         connected = self._link.connected
         if connected != self._link_connected:

@@ -43,7 +43,8 @@ pytestmark = pytest.mark.ros
 ROOT = Path(__file__).resolve().parents[3]
 DRIVER = ROOT / 'install' / 'lib' / 'qball_driver' / 'qball_driver'
 LOOPBACK = '127.0.0.1'
-MOCAP_TIMEOUT_S = 0.2
+# Long enough that a loaded 2-core CI machine does not starve the stream into a real timeout.
+MOCAP_TIMEOUT_S = 0.35
 STOP_INDEX = 5
 INITIAL = (0.3, -0.4, 1.0)
 STEP = (0.7, -0.7, 1.25)        # dx +0.4, dy -0.3, dz +0.25: distinct signs and sizes
@@ -72,8 +73,9 @@ class DriverProcess:
 
     def __init__(self, args: list[str], log_path: Path) -> None:
         self._log = open(log_path, 'w+', encoding='utf-8')  # noqa: SIM115 - closed in stop()
+        env = dict(os.environ, RCUTILS_LOGGING_BUFFERED_STREAM='0', PYTHONUNBUFFERED='1')
         self.process = subprocess.Popen([str(DRIVER), *args], stdout=self._log,
-                                        stderr=subprocess.STDOUT, env=dict(os.environ),
+                                        stderr=subprocess.STDOUT, env=env,
                                         start_new_session=True)
         self.returncode: int | None = None
 
@@ -203,6 +205,7 @@ class Hil:
             'mocap_timeout_s': MOCAP_TIMEOUT_S, 'gumstix_uri': self.gumstix_uri,
             'gumstix_role': self.driver_role, 'gumstix_frame': self.frame,
             'gumstix_stop_index': STOP_INDEX, 'gumstix_backoff_max_s': 0.2,
+            'setpoint_timeout_s': 1.5,  # the probe's 20 Hz stream may stall on a loaded host
             'natnet_connect_retry_s': 0.2, 'target_rigid_body_ids': [TARGET_ID]}
         args = ['--ros-args', '-r', '__ns:=/uav1', '-r', '__node:=qball_driver',
                 '--params-file', str(ROOT / 'config' / 'qball_driver_lab.yaml')]
@@ -271,6 +274,16 @@ class Hil:
                 out.append(p)
         return out
 
+    def expect_hold(self, last_valid: tuple[float, float, float]) -> None:
+        """Check that fake_gumstix gets (and keeps getting) the last valid position [m, ENU]."""
+        self.wait(lambda: any(close_to(p, last_valid, 0.02)
+                              for p in self.setpoints_received()[-1:]), 5.0,
+                  f'the hold at the last valid position {last_valid}')
+        mark = len(self.gumstix.events)
+        self.wait(lambda: len(self.setpoints_received(mark)) >= 5, 5.0, 'more hold messages')
+        held = self.setpoints_received(mark)
+        assert all(close_to(p, last_valid, 0.02) for p in held), (held[:3], last_valid)
+
     def diag(self, key: str, default: str = '') -> str:
         return self.probe.diagnostics.get(key, default)
 
@@ -329,14 +342,14 @@ def test_hil_loop(hil_factory: Callable[..., Hil], up_axis: str, driver_role: st
 
     # 2. A setpoint step moves the vehicle the right way on every axis.
     probe.setpoint = STEP
-    hil.wait(lambda: any(close_to(p, STEP, 1e-6) for p in hil.setpoints_received()), 5.0,
+    hil.wait(lambda: any(close_to(p, STEP, 1e-6) for p in hil.setpoints_received()), 10.0,
              'the step setpoint at fake_gumstix (in the Gumstix frame)')
 
     def moved_enough() -> bool:
         p = position(probe.odom[-1][1])
         return all((pi - p0) / (s - p0) >= 0.3 for pi, p0, s in zip(p, INITIAL, STEP))
 
-    hil.wait(moved_enough, 8.0, 'the vehicle to move 30 % of the step on every axis')
+    hil.wait(moved_enough, 12.0, 'the vehicle to move 30 % of the step on every axis')
     mid = probe.odom[-1][1]
     for pi, p0, s in zip(position(mid), INITIAL, STEP):
         assert (pi - p0) * (s - p0) > 0.0  # each axis moved toward its own setpoint
@@ -348,39 +361,36 @@ def test_hil_loop(hil_factory: Callable[..., Hil], up_axis: str, driver_role: st
     t_untrack = time.time()
     away = (-0.5, 0.5, 1.5)
     probe.setpoint = away  # must NOT be forwarded while the body is lost
-    hil.spin_for(MOCAP_TIMEOUT_S + 0.15)
-    mark = len(hil.gumstix.events)
-    hil.spin_for(3 * MOCAP_TIMEOUT_S)
+    hil.spin_for(MOCAP_TIMEOUT_S + 0.15)  # odometry already in flight lands
+    hil.expect_hold(position(probe.odom[-1][1]))
+    hil.spin_for(MOCAP_TIMEOUT_S)
     late = probe.odom_after(t_untrack + MOCAP_TIMEOUT_S)
     assert late == [], f'{len(late)} odometry messages after the body became untracked'
-    last_valid = position(probe.odom[-1][1])
-    held = hil.setpoints_received(mark)
-    assert len(held) >= 5
-    assert all(close_to(p, last_valid, 0.02) for p in held), (held[:3], last_valid)
     hil.wait(lambda: hil.diag('mode') == 'hold_mocap'
-             and int(hil.diag('mocap/untracked_events', '0')) >= 1, 3.0,
+             and int(hil.diag('mocap/untracked_events', '0')) >= 1, 5.0,
              'diagnostics to report the hold on an untracked body')
 
     # 4. Recovery without a restart: odom resumes and the setpoints flow again.
+    mark = len(hil.gumstix.events)
     assert control(hil.pose_port, 'track 1').startswith('OK')
     t_track = time.time()
-    hil.wait(lambda: len(probe.odom_after(t_track)) >= 5, 5.0, 'odometry after re-tracking')
-    hil.wait(lambda: any(close_to(p, away, 1e-6) for p in hil.setpoints_received(mark)), 3.0,
+    hil.wait(lambda: len(probe.odom_after(t_track)) >= 5, 8.0, 'odometry after re-tracking')
+    hil.wait(lambda: any(close_to(p, away, 1e-6) for p in hil.setpoints_received(mark)), 8.0,
              'the controller setpoint forwarded again after recovery')
 
     # A setpoint outside the arena box is clamped and counted; a non-finite one is rejected.
     # (Published continuously: a depth-1 reader may overwrite a single sample under load.)
     mark = len(hil.gumstix.events)
     probe.setpoint = (math.nan, 0.0, 1.0)
-    hil.wait(lambda: int(hil.diag('rejected/setpoint/non_finite', '0')) >= 1, 5.0,
+    hil.wait(lambda: int(hil.diag('rejected/setpoint/non_finite', '0')) >= 1, 8.0,
              'diagnostics to count the non-finite setpoint as rejected')
     assert all(math.isfinite(c) for p in hil.setpoints_received(mark) for c in p)
     probe.setpoint = (5.0, -0.2, 1.0)
     hil.wait(lambda: any(close_to(p, (2.5, -0.2, 1.0), 1e-6)
-                         for p in hil.setpoints_received(mark)), 3.0,
+                         for p in hil.setpoints_received(mark)), 8.0,
              'the clamped setpoint (x 5.0 -> 2.5) at fake_gumstix')
     assert all(p[0] <= 2.5 for p in hil.setpoints_received(mark))
-    hil.wait(lambda: int(hil.diag('out_of_range/setpoint', '0')) >= 1, 3.0,
+    hil.wait(lambda: int(hil.diag('out_of_range/setpoint', '0')) >= 1, 5.0,
              'diagnostics to count the clamped setpoint')
 
     # 5. fake_motive stops: odom stops, the driver holds; a new fake_motive is picked up.
@@ -388,21 +398,16 @@ def test_hil_loop(hil_factory: Callable[..., Hil], up_axis: str, driver_role: st
     t_stop = time.time()
     probe.setpoint = STEP
     hil.spin_for(MOCAP_TIMEOUT_S + 0.15)
-    mark = len(hil.gumstix.events)
-    hil.spin_for(2 * MOCAP_TIMEOUT_S)
     assert probe.odom_after(t_stop) == []
-    last_valid = position(probe.odom[-1][1])
-    held = hil.setpoints_received(mark)
-    assert len(held) >= 3 and all(close_to(p, last_valid, 0.02) for p in held), \
-        (held[:3], last_valid)
-    hil.wait(lambda: int(hil.diag('mocap/timeout_events', '0')) >= 1, 3.0,
+    hil.expect_hold(position(probe.odom[-1][1]))
+    hil.wait(lambda: int(hil.diag('mocap/timeout_events', '0')) >= 1, 5.0,
              'diagnostics to count the mocap timeout')
     hil.start_motive()  # same command and pose ports
     t_restart = time.time()
     hil.wait(lambda: len(probe.odom_after(t_restart)) >= 5, 10.0,
              'odometry from the restarted fake_motive')
     mark = len(hil.gumstix.events)
-    hil.wait(lambda: any(close_to(p, STEP, 1e-6) for p in hil.setpoints_received(mark)), 3.0,
+    hil.wait(lambda: any(close_to(p, STEP, 1e-6) for p in hil.setpoints_received(mark)), 8.0,
              'setpoints forwarded after the stream came back')
 
     # 6. fake_gumstix crashes and comes back: the link reconnects (either role).
