@@ -106,14 +106,16 @@ def _wrap(mpc: object, sink: list, scenario: str) -> None:
 
     def recording(*args, **kwargs):  # noqa: ANN002, ANN003
         copied = tuple(np.array(a, copy=True) if isinstance(a, np.ndarray) else a for a in args)
+        result = original(*args, **kwargs)
         if isinstance(mpc, FormationMpc):  # (own, u_prev, reference, encirclers)
             enc = args[3] if len(args) > 3 else kwargs.get('encirclers')
             enc = [(np.array(p, copy=True), np.array(v, copy=True)) for p, v in (enc or [])]
-            copied = copied[:3] + (enc,)
-            sink.append((scenario, copied, {}))
+            # The separation normals the controller used (they are re-linearised with a
+            # hysteresis), so that cvxpy solves the very same QP.
+            sink.append((scenario, copied[:3] + (enc,), {}, list(mpc._normals)))
         else:
-            sink.append((scenario, copied, dict(kwargs)))
-        return original(*args, **kwargs)
+            sink.append((scenario, copied, dict(kwargs), None))
+        return result
 
     mpc.solve = recording
 
@@ -175,7 +177,7 @@ class FormationCvxpy:
         self.m = m
         self.k = k
 
-    def step(self, args: tuple) -> np.ndarray:
+    def step(self, args: tuple, used_normals: list) -> np.ndarray:
         own, u_prev, ref, enc = args
         self.x0.value = own
         self.u_prev.value = u_prev
@@ -183,9 +185,7 @@ class FormationCvxpy:
         normals = np.zeros((self.k * self.m, 2))
         rhs = np.full(self.k * self.m, -1e6)
         for peer, (pos, vel) in enumerate((enc or [])[:self.k]):
-            delta = own[:2] - pos
-            dist = math.hypot(delta[0], delta[1])
-            normal = delta / dist if dist > 1e-6 else np.array([1.0, 0.0])
+            normal = np.asarray(used_normals[peer])
             for j in range(self.m):
                 normals[peer * self.m + j] = normal
                 rhs[peer * self.m + j] = (CONFIG.separation_m
@@ -309,14 +309,14 @@ class QuietStdout:
 
 def formation_methods(box: tuple, tags: set) -> dict:
     """
-    Return the timed callables; the project's QPs keep one instance per recorded controller.
+    Return the timed callables, one instance of every method per recorded controller.
 
-    Each controller's steps keep their own warm start and separation rows, as in the node graph;
-    cvxpy (whose compile takes about a second) uses one problem for every step.
+    Each controller's steps keep their own warm start and separation rows, as in the node graph
+    (a cvxpy user, too, would build one problem per controller).
     """
     daqp_mpc = {tag: make_formation_project('daqp') for tag in tags}
     osqp_mpc = {tag: make_formation_project('osqp') for tag in tags}
-    cvx = FormationCvxpy(box)
+    cvx = {tag: FormationCvxpy(box) for tag in tags}
     floor = np.random.default_rng(0).standard_normal((16, 39))
     theta = np.zeros(39)
 
@@ -329,7 +329,7 @@ def formation_methods(box: tuple, tags: set) -> dict:
         return sol.input_m, sol.qp.solver_time_us
 
     def cvx_fn(step):
-        return cvx.step(step[1]), math.nan
+        return cvx[step[0]].step(step[1], step[3]), math.nan
 
     def floor_fn(step):
         return (floor @ theta)[:2], math.nan
@@ -338,10 +338,10 @@ def formation_methods(box: tuple, tags: set) -> dict:
 
 
 def encirclement_methods(tags: set) -> dict:
-    """Return the timed callables (one project QP instance per recorded controller)."""
+    """Return the timed callables (one instance of every method per recorded controller)."""
     daqp_mpc = {tag: make_encirclement_project('daqp') for tag in tags}
     osqp_mpc = {tag: make_encirclement_project('osqp') for tag in tags}
-    cvx = EncirclementCvxpy()
+    cvx = {tag: EncirclementCvxpy() for tag in tags}
     floor = np.random.default_rng(0).standard_normal((16, 13))
     theta = np.zeros(13)
 
@@ -354,7 +354,7 @@ def encirclement_methods(tags: set) -> dict:
         return sol.input_u, sol.qp.solver_time_us
 
     def cvx_fn(step):
-        return cvx.step(step[1], step[2]), math.nan
+        return cvx[step[0]].step(step[1], step[2]), math.nan
 
     def floor_fn(step):
         return (floor @ theta)[:2], math.nan
@@ -474,6 +474,9 @@ def main(argv: list[str] | None = None) -> int:
     ok = True
     for problem, (steps, methods) in problems.items():
         with QuietStdout():
+            # Every instance compiles / sets up on its controller's first step, untimed.
+            first_steps = list({s[0]: s for s in reversed(steps)}.values())
+            run_methods(first_steps, methods, 1, len(first_steps), rng)
             run_methods(steps[:200], methods, 1, 200, rng)
             wall, cpu, own, first = run_methods(steps, methods, args.rounds, args.chunk, rng)
         summary = summarize(wall, cpu, own, first)
@@ -540,9 +543,9 @@ def main(argv: list[str] | None = None) -> int:
                                'the compute of the step when other processes share the cores',
                      'agreement_tol': AGREE_TOL,
                      'note': 'QP inputs recorded from closed-loop runs (DAQP in the loop), '
-                             'replayed in order through every method (one project QP instance '
-                             'per recorded controller, one cvxpy problem for all); formation '
-                             'steps of the lab scenario excluded (different box)'},
+                             'replayed in order through every method (one instance of every '
+                             'method per recorded controller); formation steps of the lab '
+                             'scenario excluded (different box)'},
         'results': results,
         'per_tick_scaling': scaling,
         'targets': targets,
