@@ -100,7 +100,18 @@ def run_one(name: str, out: Path, short: bool, hil: bool) -> int:
             stop.set()
             time.sleep(0.5)
     summary = json.loads((run_dir / 'launch.json').read_text(encoding='utf-8'))
-    outcome = analyse(run_dir / 'bag', summary, root, short=short, lab=hil)
+    try:
+        outcome = analyse(run_dir / 'bag', summary, root, short=short, lab=hil)
+    except Exception as exc:  # noqa: B902 (an unreadable bag is a failed run, reported)
+        print(f'fault_campaign: {name}: the bag cannot be judged: {exc!r}', file=sys.stderr)
+        doc = {'scenario': Path(name).stem, 'description': str(exc), 'passed': False,
+               'mission_s': summary.get('mission_s', 0.0), 'window_s': None,
+               'time_to_failsafe_s': None, 'time_to_recover_s': None,
+               'min_separation_m': None, 'criteria': [], 'skipped_criteria': [],
+               'checks': [{'name': 'bag_readable', 'passed': False, 'detail': repr(exc)}]}
+        doc['tier'] = ('hil' if hil else 'sim') + ('-short' if short else '-full')
+        (run_dir / 'fault.json').write_text(json.dumps(doc, indent=1) + '\n', encoding='utf-8')
+        return 1
     doc = outcome.as_json()
     doc['tier'] = ('hil' if hil else 'sim') + ('-short' if short else '-full')
     doc['wall_s'] = time.monotonic() - t0
