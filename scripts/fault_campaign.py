@@ -159,7 +159,7 @@ def main(argv: list[str]) -> int:
         hil_only = path.exists() and is_hil(path)
         if not hil_only:
             jobs.append((name, False))
-        if hil_only or args.hil:
+        if (hil_only and not args.short) or args.hil:  # the CI windows are on the sim only
             jobs.append((name, True))
     status = 0
     docs = []
