@@ -83,6 +83,7 @@ PACKETS_TOPIC = '/target_packets'
 PACKETS_KEY = 'target_packets'
 _NS = 1_000_000_000
 _TICK_TOLERANCE_NS = 500_000  # 0.5 ms: a stamp this close to a multiple of the period is a tick
+_MAX_ABS_POSITION_M = 1e6  # odometry farther out than this on any axis is not a real pose [m]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -521,6 +522,9 @@ class TacticDecisionNode(Node):
         if not all(math.isfinite(v) for v in pos):
             self._reject('odom', 'non_finite')
             return
+        if not all(abs(v) <= _MAX_ABS_POSITION_M for v in pos):
+            self._reject('odom', 'implausible')
+            return
         clock_ns = self.get_clock().now().nanoseconds
         if clock_ns > 0 and stamp_ns > clock_ns + s_to_ns(self._cfg.stamp_future_tolerance_s):
             # Ahead of the clock (0: no /clock yet): accepted, it would make every later sample
@@ -562,6 +566,10 @@ class TacticDecisionNode(Node):
             return
         if not all(math.isfinite(v) for v in pos):
             self._reject(key, 'non_finite')
+            return
+        if not all(abs(v) <= _MAX_ABS_POSITION_M for v in pos):
+            # Finite but absurd (1e300 m): its velocity estimate would overflow to inf.
+            self._reject(key, 'implausible')
             return
         old = self._targets.get(target_id)
         if old is not None and old.stamp_ns == stamp_ns:
