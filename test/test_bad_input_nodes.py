@@ -175,7 +175,8 @@ _QUAT_OFF = st.lists(st.floats(-3.0, 3.0), min_size=4, max_size=4).filter(
 _VALID_ODOM_BYTES = serialize_message(odometry(0, 'uav2/base_link', (0.0, 0.0, 1.0)))
 
 
-def odom_kinds(child: str, causes: dict[str, tuple[str, ...] | None]) -> list[Kind]:
+def odom_kinds(child: str, causes: dict[str, tuple[str, ...] | None],
+               future_s: float = 0.5) -> list[Kind]:
     """Return the odometry kinds; ``causes`` maps a kind to the node's causes (None: tolerated)."""
     return [
         Kind('non_finite_position', non_finite_vector(3).map(
@@ -190,8 +191,8 @@ def odom_kinds(child: str, causes: dict[str, tuple[str, ...] | None]) -> list[Ki
             lambda s: set_fields(child_frame_id=s)), causes['child_frame_id']),
         Kind('bad_quaternion', _QUAT_OFF.map(lambda q: set_xyz('pose.pose.orientation', q)),
              causes['bad_quaternion']),
-        Kind('stamp_future', future_stamp_ns(0.5).map(lambda t: set_stamp('header.stamp', t)),
-             causes['stamp_future']),
+        Kind('stamp_future', future_stamp_ns(future_s).map(
+            lambda t: set_stamp('header.stamp', t)), causes['stamp_future']),
         Kind('stamp_old', old_stamp_ns(3.0).map(lambda t: set_stamp('header.stamp', t)),
              causes['stamp_old']),
         Kind('huge_values', st.lists(HUGE, min_size=3, max_size=3).map(
@@ -802,14 +803,15 @@ def _decision_odom_causes(own: bool) -> dict[str, tuple[str, ...] | None]:
             'frame_id': ('wrong_frame',), 'child_frame_id': None, 'bad_quaternion': None,
             'stamp_future': ('stamp_future',) if own else None,
             'stamp_old': ('stamp_backwards',) if own else None,
-            'malformed_cdr': ('malformed', 'wrong_frame', 'non_finite', 'stamp_future',
-                              'stamp_backwards'),
+            'malformed_cdr': ('malformed', 'wrong_frame', 'non_finite', 'implausible',
+                              'stamp_future', 'stamp_backwards'),
             # Junk that still parses (stamp 0, any child frame) is a valid target sample.
             'malformed_cdr_may_accept': ()}
 
 
-DECISION_ODOM_KINDS = odom_kinds('uav2/base_link', _decision_odom_causes(True))
-TARGET_ODOM_KINDS = odom_kinds('target1/base_link', _decision_odom_causes(False))
+# tactic_decision's stamp_future_tolerance_s is 1 s.
+DECISION_ODOM_KINDS = odom_kinds('uav2/base_link', _decision_odom_causes(True), future_s=1.5)
+TARGET_ODOM_KINDS = odom_kinds('target1/base_link', _decision_odom_causes(False), future_s=1.5)
 DECISION_PEER_TACTIC_KINDS = tactic_kinds(1, ('wrong_frame',), ('wrong_uav_id',),
                                           ('bad_tactic',), ('non_finite',), False) + [
     Kind('distance_infinite', st.sampled_from([math.inf, -math.inf]).map(
