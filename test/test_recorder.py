@@ -126,18 +126,23 @@ def test_recorder_writes_a_bag_that_reads_back_completely(tmp_path: Path) -> Non
             pub.publish(-1)
             return all(closed_counts().get(t, 0) >= 1 for t in pub.types)
         wait_for(warm, 120.0, 'the recorder to record every topic', period_s=0.05)
+        # No warm-up message left in flight: the closed counts stay put for three splits.
+        last: list[dict[str, int]] = [{}]
+
+        def settled() -> bool:
+            now = closed_counts()
+            same, last[0] = now == last[0], now
+            return same
+        wait_for(settled, 60.0, 'the warm-up to settle', period_s=1.5)
         before = closed_counts()
         for k in range(N_MESSAGES):
             pub.publish(k)
-
-        # Then tail markers (-2) until one of every topic is in a closed file: delivery is in
-        # order per writer, so the whole burst is recorded and closed before them.
-        def tail_closed() -> bool:
-            pub.publish(-2)
-            _, _, got = read_back(bag)
-            return (any(m.point.x == -2.0 for m in got.get('/uav1/setpoint', []))
-                    and any(m.distance_m == -2.0 for m in got.get('/uav2/tactic', [])))
-        wait_for(tail_closed, 120.0, 'the burst in closed files', period_s=0.1)
+        try:
+            wait_for(lambda: all(closed_counts()[t] >= before[t] + N_MESSAGES
+                                 for t in pub.types), 120.0, 'the burst in closed files',
+                     period_s=0.2)
+        except AssertionError as exc:
+            raise AssertionError(f'{exc}: before {before}, now {closed_counts()}') from None
         os.killpg(rec.pid, signal.SIGINT)
         assert rec.wait(timeout=20) == 0, (tmp_path / 'recorder.log').read_text()
     finally:
@@ -146,7 +151,7 @@ def test_recorder_writes_a_bag_that_reads_back_completely(tmp_path: Path) -> Non
     meta, read, msgs = read_back(bag)
     assert meta == read | {t: 0 for t in meta if t not in read}
     for topic in pub.types:
-        assert read[topic] >= before[topic] + N_MESSAGES, (topic, read)
+        assert read[topic] == before[topic] + N_MESSAGES, (topic, read)
     # every message of the burst, once, in order (the warm-up ones carry -1)
     xs = [m.point.x for m in msgs['/uav1/setpoint'] if m.point.x >= 0.0]
     assert xs == [float(k) for k in range(N_MESSAGES)]

@@ -10,6 +10,8 @@ every ``split_s`` seconds of wall time (:class:`uav_tactics_tools.bagio.SplitBag
 
 import importlib
 from pathlib import Path
+import struct
+import time
 from typing import Any
 
 from rcl_interfaces.msg import ParameterDescriptor
@@ -73,6 +75,11 @@ class RecorderNode(Node):
         self._writer = SplitBagWriter(Path(bag_dir), specs, store, custom)
         self._writer.open()
         self._count = 0
+        # The log time is the recorder's ROS clock: with sim time, the newest /clock (parsed from
+        # its CDR bytes, cheaper than rclpy's Time objects at thousands of messages per second);
+        # otherwise the system clock.
+        self._sim_time = bool(self.get_parameter('use_sim_time').value)
+        self._clock_ns = 0
         self._subs = []
         for t in topics:
             self._subs.append(self.create_subscription(
@@ -84,8 +91,17 @@ class RecorderNode(Node):
                                f'(split every {split_s:g} s)')
 
     def _callback(self, topic: str) -> Any:
+        write = self._writer.write
+        if topic == '/clock' and self._sim_time:
+            def on_clock(raw: bytes) -> None:
+                sec, nsec = struct.unpack_from('<iI' if raw[1] == 1 else '>iI', raw, 4)
+                self._clock_ns = max(self._clock_ns, sec * 1_000_000_000 + nsec)
+                write(topic, self._clock_ns, raw)
+                self._count += 1
+            return on_clock
+
         def on_message(raw: bytes) -> None:
-            self._writer.write(topic, self.get_clock().now().nanoseconds, raw)
+            write(topic, self._clock_ns if self._sim_time else time.time_ns(), raw)
             self._count += 1
         return on_message
 

@@ -19,7 +19,7 @@ import subprocess
 import sys
 import threading
 import time
-from typing import Callable, IO, Sequence
+from typing import Callable, IO, Iterable, Sequence
 
 __all__ = ['Child', 'Supervisor', 'pid_alive']
 
@@ -182,19 +182,19 @@ class Supervisor:
         if child.running():
             os.killpg(child.pid, sig)
 
-    def _signal_all(self, sig: int, name: str) -> None:
+    def _signal_all(self, sig: int, name: str, keys: Iterable[str] | None = None) -> None:
         for child in self.children.values():
-            if child.running():
+            if (keys is None or child.key in keys) and child.running():
                 child.stop_signal = name
                 try:
                     os.killpg(child.pid, sig)
                 except ProcessLookupError:
                     pass
 
-    def _wait_all(self, timeout_s: float) -> bool:
+    def _wait_all(self, timeout_s: float, keys: Iterable[str] | None = None) -> bool:
         deadline = time.monotonic() + timeout_s
         for child in self.children.values():
-            if child.proc is None:
+            if child.proc is None or (keys is not None and child.key not in keys):
                 continue
             left = max(0.0, deadline - time.monotonic())
             try:
@@ -203,9 +203,12 @@ class Supervisor:
                 return False
         return True
 
-    def stop_all(self, grace_s: float = 5.0) -> list[str]:
+    def stop_all(self, grace_s: float = 5.0, last: Iterable[str] = ()) -> list[str]:
         """
         Stop every child: SIGINT, then SIGTERM after ``grace_s``, then SIGKILL after ``grace_s``.
+
+        The children named in ``last`` get their SIGINT once the others exited (or ``grace_s``
+        passed).
 
         Returns
         -------
@@ -213,10 +216,16 @@ class Supervisor:
             The keys of the children that needed SIGKILL (each one a failure).
 
         """
+        last = set(last)
         if not any(c.running() for c in self.children.values()):
             self.poll()
             return []
         self.say('stopping every node (SIGINT)')
+        first = [k for k in self.children if k not in last]
+        if len(first) < len(self.children):
+            # the recorder last: it drains what the others sent while they shut down
+            self._signal_all(signal.SIGINT, 'SIGINT', first)
+            self._wait_all(grace_s, first)
         self._signal_all(signal.SIGINT, 'SIGINT')
         if not self._wait_all(grace_s):
             left = [c.key for c in self.children.values() if c.running()]
