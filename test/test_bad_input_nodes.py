@@ -25,8 +25,9 @@ import threading
 import time
 
 from bad_input_support import (BATCH, batch_settings, future_stamp_ns, Graph, HUGE, in_box,
-                               INT32_MAX, junk_cdr, nan_or_finite, NON_FINITE, non_finite_vector,
-                               now_ns, NS, old_stamp_ns, split_ns, wrong_string)
+                               inputs_per_kind, INT32_MAX, junk_cdr, nan_or_finite, NON_FINITE,
+                               non_finite_vector, now_ns, NS, old_stamp_ns, split_ns,
+                               wrong_string)
 from geometry_msgs.msg import PointStamped
 from hypothesis import given, strategies as st
 from nav_msgs.msg import Odometry
@@ -53,7 +54,8 @@ from uav_tactics_decision.fuzzy import RULE_LABELS
 from uav_tactics_decision.rulebase import RuleBase, save_rulebase
 from uav_tactics_msgs.msg import ControllerState, TacticDecision, TargetPacket
 
-pytestmark = pytest.mark.ros
+# 10,000 inputs per topic (--full) take longer than pytest.ini's 600 s per test on a loaded host.
+pytestmark = [pytest.mark.ros, pytest.mark.timeout(3600 if inputs_per_kind() > 1000 else 600)]
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / 'config' / 'scenarios' / 'paper_sim.yaml'
