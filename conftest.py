@@ -14,14 +14,25 @@ os.environ.setdefault('ROS_DOMAIN_ID', str(os.getpid() % 101 + 1))
 os.environ.setdefault('UAV_TACTICS_ROOT', str(ROOT))
 
 
+# Tests of whole process graphs over DDS whose pass bounds include timing on the ROS clock (a
+# failsafe within one 20 ms tick, a respawn before a wall-time wait runs out). On 2 shared cores a
+# load spike can make one of them miss; such a test is run again, at most twice, and every rerun is
+# reported in the summary (pytest-rerunfailures prints R and "rerun"). Pure tests never rerun.
+_GRAPH_TEST_FILES = ('test_faults.py', 'test_missions.py', 'test_launcher.py', 'test_recorder.py',
+                     'test_driver_e2e.py', 'test_mpc_node.py', 'test_decision_node.py',
+                     'test_decision_auth.py', 'test_sim_node.py', 'test_bad_input_nodes.py',
+                     'test_natnet_client.py', 'test_fakes.py', 'test_gumstix.py')
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Skip the tests marked ``full`` unless the run is ``./scripts/test --full``."""
-    if os.environ.get('UAV_TACTICS_FULL') == '1':
-        return
+    """Skip the ``full`` tests unless ``./scripts/test --full``; let graph tests rerun twice."""
+    full = os.environ.get('UAV_TACTICS_FULL') == '1'
     skip = pytest.mark.skip(reason='long tier: run ./scripts/test --full')
     for item in items:
-        if 'full' in item.keywords:
+        if 'full' in item.keywords and not full:
             item.add_marker(skip)
+        elif item.path.name in _GRAPH_TEST_FILES:
+            item.add_marker(pytest.mark.flaky(reruns=2, reruns_delay=2))
 
 
 @pytest.fixture

@@ -20,7 +20,8 @@
     max_odom_speed_mps: 20.0
     max_setpoint_speed_mps: 4.0    # last-resort limit, 0.4 m per 0.1 s (S6: 0.5 m per 0.1 s)
     max_solver_failures: 8         # 4 s at 0.5 s per MPC tick (the horizon)
-    start_wait_s: 2.0
+    start_wait_s: 10.0             # lockstep: the sim waits for us, so a restarted controller can wait
+                                   # for its decision node's latched tactic on a loaded machine
     qos_event_warnings: false      # true: rclpy's incompatible QoS/type warnings (costs per round)
     force_solver_failure: 0
     force_solver_failure_from: 0
