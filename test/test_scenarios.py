@@ -14,7 +14,10 @@ NAMES = ['high_threat', 'moving_target', 'paper_lab', 'paper_sim', 'ring', 'swar
 
 
 def test_every_scenario_of_issue_6_exists() -> None:
-    assert [p.stem for p in SCENARIOS] == NAMES
+    stems = [p.stem for p in SCENARIOS]
+    assert sorted(set(NAMES) - set(stems)) == [], 'a scenario of issue 6 is missing'
+    # Every other scenario file is a fault scenario of the reliability campaign.
+    assert all(s.startswith('fault_') for s in set(stems) - set(NAMES)), stems
 
 
 @pytest.mark.parametrize('path', SCENARIOS, ids=[p.stem for p in SCENARIOS])
