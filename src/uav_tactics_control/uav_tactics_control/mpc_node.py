@@ -21,7 +21,9 @@ succeeds), REASON_EMERGENCY_STOP (descend in place, latched), REASON_LANDING / R
 import math
 import os
 from pathlib import Path
+import struct
 import sys
+import time
 
 from geometry_msgs.msg import PointStamped
 from nav_msgs.msg import Odometry
@@ -33,16 +35,18 @@ from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallba
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Empty, Header
 from std_srvs.srv import Trigger
 from uav_tactics_control import conversions
 from uav_tactics_control.core import (ControlConfig, FORMATION, MODE_NAMES, TacticInput,
                                       UavControlCore)
 from uav_tactics_control.model import default_models_path, PlantModel
-from uav_tactics_control.ros_common import (CONTROLLER_STATE_QOS, DiagnosticCounters,
+from uav_tactics_control.ros_common import (CLOCK_QOS, CONTROLLER_STATE_QOS, DiagnosticCounters,
                                             EMERGENCY_STOP_QOS, MISSION_START_QOS, ODOM_QOS,
                                             odom_topic, SETPOINT_QOS, TACTIC_QOS)
 from uav_tactics_control.scenario import load_scenario, Scenario, ScenarioError
+from uav_tactics_control.timing import TickTiming
 from uav_tactics_msgs.msg import ControllerState, TacticDecision
 
 __all__ = ['MpcControllerNode', 'main']
@@ -58,6 +62,7 @@ REASON_LANDING = ControllerState.REASON_LANDING
 REASON_LANDED = ControllerState.REASON_LANDED
 REASON_SOLVER_FAILED = ControllerState.REASON_SOLVER_FAILED
 REASON_BAD_INPUT = ControllerState.REASON_BAD_INPUT
+TIMING_DIR_ENV = 'UAV_TACTICS_TIMING_DIR'  # fallback of the parameter timing_output_dir
 _TACTIC_HISTORY = 3  # newest TacticDecisions kept per UAV (the tick uses the newest before t_k)
 
 # ControlConfig fields as ROS parameters: (description with unit, low, high). Sample times are
@@ -234,6 +239,11 @@ class MpcControllerNode(Node):
         self._start_waited = False
         self._peer_subs: dict[int, object] = {}
         self._peer_unneeded: dict[int, int] = {}
+        # Benchmark hook (bench/graph.py): per-tick timing, off unless a folder is given.
+        self._timing_dir = p['timing_output_dir'] or os.environ.get(TIMING_DIR_ENV, '')
+        self._timing = (TickTiming(inner_rate_hz, self._mpc_every, self._lockstep)
+                        if self._timing_dir else None)
+        timed = self._timing is not None
 
         # ---- entities
         self._counters = DiagnosticCounters(self, hardware_id=f'uav{self._uav_id}')
@@ -253,8 +263,9 @@ class MpcControllerNode(Node):
                                                 CONTROLLER_STATE_QOS, event_callbacks=pub_events)
         # Odometry is parsed from its CDR bytes (raw): a full deserialization converts two
         # 36-double covariances per message, ~15x the cost of the fields the controller reads.
-        self._odom_sub = self.create_subscription(Odometry, 'odom', self._on_odom, ODOM_QOS,
-                                                  raw=True, event_callbacks=sub_events)
+        self._odom_sub = self.create_subscription(
+            Odometry, 'odom', self._on_odom_timed if timed else self._on_odom, ODOM_QOS,
+            raw=True, event_callbacks=sub_events)
         self._tactic_subs = [self.create_subscription(
             TacticDecision, 'tactic', lambda m: self._on_tactic(m, self._uav_id), TACTIC_QOS,
             event_callbacks=sub_events)]
@@ -270,11 +281,15 @@ class MpcControllerNode(Node):
                                                    self._on_emergency_stop, EMERGENCY_STOP_QOS,
                                                    event_callbacks=sub_events)
         self._land_srv = self.create_service(Trigger, 'land', self._on_land)
-        self._guard = self.create_guard_condition(self._on_guard)
+        self._guard = self.create_guard_condition(self._on_guard_timed if timed
+                                                  else self._on_guard)
         # Lockstep: the clock's jump callback (run inside the /clock callback, no executor round
         # of its own) answers a tick whose own odometry is stale. Otherwise: a ROS-time timer.
-        self._tick_timer = (None if self._lockstep
-                            else self.create_timer(1.0 / inner_rate_hz, self._on_timer))
+        self._tick_timer = (None if self._lockstep else self.create_timer(
+            1.0 / inner_rate_hz, self._on_timer_timed if timed else self._on_timer))
+        if timed and use_sim_time and not self._lockstep:
+            self._timing_clock_sub = self.create_subscription(
+                ClockMsg, '/clock', self._on_timing_clock, CLOCK_QOS, raw=True)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._diag_timer = self.create_timer(1.0, self._on_diagnostics, clock=steady)
         self._start_timer = self.create_timer(self._start_wait_s, self._on_start_wait,
@@ -345,6 +360,11 @@ class MpcControllerNode(Node):
             ('qos_event_warnings', False, 'Warn about publishers and subscribers with '
              'incompatible QoS or types (rclpy event handlers: two more waitables per entity in '
              'every executor round) [-]', None, None, ''),
+            ('timing_output_dir', '', 'Benchmark hook (bench/graph.py): write per-tick timing '
+             '(odometry reception to setpoint latency, tick lateness, missed MPC ticks; '
+             "uav_tactics_control/timing.py) as JSON into this folder at shutdown ('' = off, "
+             f'unless the environment variable {TIMING_DIR_ENV} names a folder)', None, None,
+             ''),
             ('force_solver_failure', 0, 'Test hook: treat this many MPC ticks as failed solves '
              '[MPC ticks]', 0, 1000000, ''),
             ('force_solver_failure_from', 0, 'Test hook: index of the first forced failure among '
@@ -661,6 +681,8 @@ class MpcControllerNode(Node):
                 detail = last.solver_status
         sp = self._safe_setpoint(tick_ns, sp)
         self._setpoint_pub.publish(self._setpoint_encoder.encode(tick_ns, sp[0], sp[1], sp[2]))
+        if self._timing is not None:
+            self._timing.setpoint_published(own, tick_ns, time.time_ns())
         if publish_state or mode != self._mode or reason != self._reason:
             with_out = start_ns is not None and (mode != MODE_FAILSAFE
                                                  or reason == REASON_SOLVER_FAILED)
@@ -801,6 +823,45 @@ class MpcControllerNode(Node):
         if math.isfinite(blend):
             self._state_msg.blend = blend
         self._state_pub.publish(self._state_msg)
+
+    # ------------------------------------------------------------------ timing (benchmark hook)
+    def _on_odom_timed(self, data: bytes, info: dict) -> None:
+        callback_ns = time.time_ns()
+        own = self._own
+        self._on_odom(data)
+        if self._own is not own and self._own is not None:
+            self._timing.odom_received(self._own, info.get('received_timestamp') or 0,
+                                       callback_ns)
+
+    def _on_timing_clock(self, data: bytes, info: dict) -> None:
+        if len(data) >= 12:
+            sec, nsec = struct.unpack_from('<iI', data, 4)
+            self._timing.clock_received(sec * _NS + nsec,
+                                        info.get('received_timestamp') or time.time_ns())
+
+    def _on_guard_timed(self) -> None:
+        self._timing.callback_started(time.time_ns())
+        self._on_guard()
+        self._timing.callback_ended(time.time_ns(), self._answered_ns, self._last_mpc_index,
+                                    self._mpc_origin_ns)
+
+    def _on_timer_timed(self) -> None:
+        self._timing.callback_started(time.time_ns(), self.get_clock().now().nanoseconds)
+        self._on_timer()
+        self._timing.callback_ended(time.time_ns(), self._answered_ns, self._last_mpc_index,
+                                    self._mpc_origin_ns)
+
+    def destroy_node(self) -> None:
+        """Write the timing file (when ``timing_output_dir`` is set), then destroy the node."""
+        timing, self._timing = getattr(self, '_timing', None), None
+        if timing is not None:
+            name = f'{self.get_namespace().strip("/").replace("/", "_")}_{self.get_name()}'
+            try:
+                timing.write(self._timing_dir, f'{name}_{os.getpid()}',
+                             {'node': self.get_fully_qualified_name(), 'pid': os.getpid()})
+            except OSError as exc:
+                print(f'mpc_controller: cannot write the timing file: {exc}', file=sys.stderr)
+        super().destroy_node()
 
 
 def _default_models_file() -> str | None:
