@@ -25,11 +25,15 @@ _GRAPH_TEST_FILES = ('test_faults.py', 'test_missions.py', 'test_launcher.py', '
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Skip the ``full`` tests unless ``./scripts/test --full``; let graph tests rerun twice."""
+    """Skip ``full`` tests unless --full, ``slow`` ones unless UAV_TACTICS_SLOW=1; graph reruns."""
     full = os.environ.get('UAV_TACTICS_FULL') == '1'
+    slow = os.environ.get('UAV_TACTICS_SLOW') == '1'
     skip = pytest.mark.skip(reason='long tier: run ./scripts/test --full')
+    skip_slow = pytest.mark.skip(reason='the soak: run with UAV_TACTICS_SLOW=1 (README)')
     for item in items:
-        if 'full' in item.keywords and not full:
+        if 'slow' in item.keywords and not slow:
+            item.add_marker(skip_slow)
+        elif 'full' in item.keywords and not full:
             item.add_marker(skip)
         elif item.path.name in _GRAPH_TEST_FILES:
             item.add_marker(pytest.mark.flaky(reruns=2, reruns_delay=2))
