@@ -19,7 +19,9 @@ Inputs per topic kind: 1,000 (CI), 10,000 with ./scripts/test --full (bad_input_
 
 from collections.abc import Callable, Iterator
 import dataclasses
+import json
 import math
+import os
 from pathlib import Path
 import threading
 import time
@@ -370,8 +372,26 @@ class Injector:
             for k in grown:
                 self.expected[k] = self.expected.get(k, 0) + after[k] - before.get(k, 0)
 
+    def report(self, key: str, **extra: object) -> None:
+        """Append this topic's counts to UAV_TACTICS_BAD_INPUT_REPORT (JSON lines), if set."""
+        path = os.environ.get('UAV_TACTICS_BAD_INPUT_REPORT')
+        if not path:
+            return
+        mine = f'{key}:'
+        row = {'key': key, 'time': time.time(),
+               'delivered': {k: v for k, v in self.delivered.items() if k.startswith(mine)},
+               'undelivered': {k: v for k, v in self.undelivered.items() if k.startswith(mine)},
+               'tolerated_accepted': {k: len(v) for k, v in self.accepted_tolerated.items()
+                                      if k.startswith(mine)},
+               'rejected_by_cause': {k: v for k, v in self.expected.items()
+                                     if k.startswith(f'rejected/{key}/')}}
+        row.update(extra)
+        with open(path, 'a', encoding='utf-8') as out:
+            out.write(json.dumps(row) + '\n')
+
     def assert_delivered(self, kinds: list[Kind], key: str) -> None:
         """Every kind reached the node; best effort may lose a few, junk bytes a few more."""
+        self.report(key)
         for kind in kinds:
             tag = f'{key}:{kind.name}'
             lost = self.undelivered.get(tag, 0)
@@ -664,6 +684,9 @@ class TestController:
             self, controller: ControllerGraph) -> None:
         g = controller
         published = g.graph.published_counters(g.node.get_fully_qualified_name())
+        g.injector.report('/diagnostics', node=g.node.get_fully_qualified_name(),
+                          published=published, outputs=g.outputs.count,
+                          problems=g.outputs.problems)
         g.injector.assert_on_diagnostics(published)
         assert g.outputs.count.get('setpoint', 0) > 100
         assert g.outputs.count.get('controller_state', 0) > 5
@@ -928,6 +951,9 @@ class TestDecision:
     def test_zzz_diagnostics_show_every_rejection_by_cause(self, decision: DecisionGraph) -> None:
         g = decision
         published = g.graph.published_counters(g.node.get_fully_qualified_name())
+        g.injector.report('/diagnostics', node=g.node.get_fully_qualified_name(),
+                          published=published, outputs=g.outputs.count,
+                          problems=g.outputs.problems)
         g.injector.assert_on_diagnostics(published)
         assert g.outputs.count.get('tactic', 0) > 5
         g.outputs.assert_valid()
@@ -1086,6 +1112,8 @@ class TestSim:
     def test_zzz_diagnostics_show_every_rejection_by_cause(self, sim: SimGraph) -> None:
         g = sim
         published = g.graph.published_counters('/sim')
+        g.injector.report('/diagnostics', node='/sim', published=published,
+                          outputs=g.outputs.count, problems=g.outputs.problems)
         g.injector.assert_on_diagnostics(published)
         assert g.outputs.count.get('odom', 0) > 100
         assert g.outputs.count.get('target_odom', 0) > 10
@@ -1159,4 +1187,6 @@ class TestDriver:
     def test_zzz_diagnostics_show_every_rejection_by_cause(self, driver: DriverGraph) -> None:
         g = driver
         published = g.graph.published_counters(g.node.get_fully_qualified_name())
+        g.injector.report('/diagnostics', node=g.node.get_fully_qualified_name(),
+                          published=published)
         g.injector.assert_on_diagnostics(published)
