@@ -23,11 +23,24 @@ sample), after
 times the slowest of the last 50 ticks (at most ``republish_max_s``): re-publishing a tick that
 is merely slow only loads every subscriber with duplicates.
 
-Dropout rule: a UAV whose mocap is dropped out at t_k gets no odometry at t_k, so neither its
-controller nor its decision node can answer t_k; the sim does not wait for either and applies
-that controller's newest valid setpoint with any stamp <= t_k (or the one it held before, if
-none came). When every UAV is dropped out, nothing paces the sim: it then advances one tick per
-tick period of wall time (real time). Free-running (``lockstep: false``): ``speed`` x real
+Dropout rule: a UAV whose mocap is dropped out at t_k gets no odometry at t_k. Its decision
+node cannot answer t_k and is not waited for. Its controller answers a tick on the clock once
+its own odometry is older than its ``odom_timeout_s`` (GRAPH.md): so while the newest odometry
+published for that UAV is at most ``dropout_answer_after_s`` (the controllers' odom_timeout_s)
+older than t_k, the sim does not wait for it and applies its newest valid setpoint with any
+stamp <= t_k (none comes: the one it held before); from the first tick beyond that on, it waits
+for the controller's setpoint stamped exactly t_k, answered from the clock of t_k (the failsafe
+hold), like any other answer. So the failsafe engages on a tick fixed by the stamps, even when
+every UAV is dropped out (the sim then still publishes /clock and waits for those answers),
+however loaded the machine. A dropped-out controller whose answer has not come after
+``dropout_answer_wait_s`` of wall time is no longer waited for during that dropout (a
+warning, counter ``dropout_answers_missed``: a controller with another timeout or none).
+When a UAV's odometry returns after such a stale dropout, the sim publishes that tick's
+odometry but holds back its ``/clock`` until every returning controller has answered (at most
+``dropout_answer_wait_s``): a controller that saw /clock = t_k before its odometry of t_k would
+answer t_k stale from the clock instead of fresh from the odometry. Only the ticks of a dropout
+before the timeout, with every UAV dropped out, have nothing to wait for: the sim advances them
+one tick per tick period of wall time. Free-running (``lockstep: false``): ``speed`` x real
 time on the steady clock, never waiting, with the newest valid setpoint of every UAV.
 
 A UAV with no setpoint yet holds its initial position. At the last tick of the mission
@@ -227,6 +240,8 @@ class SimNode(Node):
         self._warn_ns = int(p('absent_warning_s') * _NS)
         self._stale_ns = int(p('stale_setpoint_s') * _NS)
         self._ack_timeout_s = float(p('start_ack_timeout_s'))
+        self._dropout_after_ns = int(round(p('dropout_answer_after_s') * _NS))
+        self._dropout_wait_ns = int(round(p('dropout_answer_wait_s') * _NS))
         self._linger_s = float(p('end_linger_s'))
 
         world = self._world
@@ -273,6 +288,13 @@ class SimNode(Node):
         self._outstanding = 0
         self._expect_sp = [True] * n
         self._expect_tac = [False] * n
+        # Dropout bookkeeping: the newest odometry stamp published per UAV, the UAVs whose
+        # answers are not waited for any more in this dropout, the returning UAVs that the
+        # held-back /clock of the current tick waits for.
+        self._last_odom_ns: list[int | None] = [None] * n
+        self._dropout_given_up = [False] * n
+        self._hold_clock_for = [False] * n
+        self._clock_held = False
         self._last_pub_wall = 0
         self._wait_since_wall = time.monotonic_ns()
         self._last_graph_check = 0
@@ -418,6 +440,13 @@ class SimNode(Node):
         d('end_linger_s', 0.2,
           'Wall time the executable stays up after the mission, re-sending the last tick [s]',
           _float_range(0.0, 10.0))
+        d('dropout_answer_after_s', 0.1,
+          "Lockstep: the controllers' odom_timeout_s [s]; a UAV in a mocap dropout whose newest "
+          'odometry is older than this is waited for (its controller answers from the clock); '
+          '0: never waited for', _float_range(0.0, 60.0))
+        d('dropout_answer_wait_s', 5.0,
+          'Lockstep: longest wall time to wait for a dropped-out controller, or with /clock held '
+          'back for the controllers whose odometry returned [s]', _float_range(0.01, 3600.0))
         d('start_ack_timeout_s', 1.0,
           'Wall time to wait for /mission/start to be acknowledged by its subscribers [s]',
           _float_range(0.0, 30.0))
@@ -566,16 +595,31 @@ class SimNode(Node):
                 continue
             if visible[i]:
                 self._odom_pubs[i].publish(self._odom_templates[i].fill(stamp, *row))
-        self._publish_clock(stamp)
+        if not self._clock_held:
+            self._publish_clock(stamp)
         self._last_pub_wall = time.monotonic_ns()
 
     def _begin_tick(self) -> None:
         """Publish the current tick and set up the answers it waits for."""
         world = self._world
-        self._publish_tick()
         if not self._lockstep:
+            self._publish_tick()
             return
-        self._wait_ns = world.stamp_ns()
+        stamp = world.stamp_ns()
+        visible = world.uav_visible().tolist()
+        # A UAV whose newest odometry is older than the controllers' timeout at t_k: in a
+        # dropout its controller answers t_k from the clock; returning, its answer must come
+        # from the odometry, so the clock of t_k is held back until it has answered.
+        stale = [last is not None and self._dropout_after_ns > 0
+                 and stamp - last > self._dropout_after_ns for last in self._last_odom_ns]
+        for i, vis in enumerate(visible):
+            self._hold_clock_for[i] = vis and stale[i]
+            if vis:
+                self._last_odom_ns[i] = stamp
+                self._dropout_given_up[i] = False
+        self._clock_held = any(self._hold_clock_for)
+        self._publish_tick()
+        self._wait_ns = stamp
         self._wait_since_wall = self._last_pub_wall
         self._tick_republished = 0
         if self._tick_walls:
@@ -583,22 +627,58 @@ class SimNode(Node):
             # last 50 ticks, at least republish_period_s, at most republish_max_s.
             self._republish_after_ns = min(max(self._republish_ns, 3 * max(self._tick_walls) // 2),
                                            self._republish_max_ns)
-        visible = world.uav_visible().tolist()
         decision = self._expect_decision and world.is_decision_tick()
         outstanding = 0
         for i in range(len(visible)):
             self._answered[i] = False
             self._decided[i] = False
-            self._expect_sp[i] = visible[i]
+            self._expect_sp[i] = visible[i] or (stale[i] and not self._dropout_given_up[i])
             self._expect_tac[i] = decision and visible[i]
-            outstanding += visible[i] + (decision and visible[i])
+            outstanding += self._expect_sp[i] + self._expect_tac[i]
         self._outstanding = outstanding
         if outstanding == 0 and not self._fast:
-            # Nothing to wait for (every UAV in a dropout): advance from the executor, so that
-            # the setpoints that arrive meanwhile are taken first (run() paces this itself).
+            # Nothing to wait for (every UAV in a dropout, before the timeout): advance from
+            # the executor (run() paces this itself, one tick per tick period).
             self._advance_gc.trigger()
 
+    def _release_clock(self) -> None:
+        """Publish the held-back /clock of the current tick."""
+        self._clock_held = False
+        for i in range(len(self._hold_clock_for)):
+            self._hold_clock_for[i] = False
+        self._publish_clock(self._wait_ns)
+
+    def _check_dropout_waits(self, now: int) -> bool:
+        """Stop waiting for a dropped-out UAV's answer not given in time; True: given up."""
+        if now - self._wait_since_wall < self._dropout_wait_ns:
+            return False
+        given_up = False
+        visible = self._world.uav_visible().tolist()
+        for i, uid in enumerate(self._uav_ids):
+            if self._expect_sp[i] and not self._answered[i] and not visible[i]:
+                self._expect_sp[i] = False
+                self._dropout_given_up[i] = True
+                self._outstanding -= 1
+                given_up = True
+                self._counters.count('dropout_answers_missed')
+                self.get_logger().warning(
+                    f'UAV {uid} in a mocap dropout: no setpoint for t = '
+                    f'{self._world.time_s():.3f} s from its controller after '
+                    f'{self._dropout_wait_ns / _NS:g} s of wall time (is its odom_timeout_s '
+                    f'dropout_answer_after_s = {self._dropout_after_ns / _NS:g} s?); not '
+                    'waited for during the rest of this dropout')
+        if self._clock_held:
+            self._counters.count('clock_hold_timeouts')
+            self.get_logger().warning(
+                f'/clock of t = {self._world.time_s():.3f} s held back for '
+                f'{self._dropout_wait_ns / _NS:g} s of wall time waiting for the controllers '
+                'whose odometry returned; published')
+            self._release_clock()
+        return given_up
+
     def _finish(self) -> None:
+        if self._clock_held:
+            self._release_clock()  # the last tick's clock, even if its answers never come
         self._phase = 'done'
         self._done = True
         self._tick_timer.cancel()
@@ -673,6 +753,10 @@ class SimNode(Node):
                     return
                 self._answered[index] = True
                 self._outstanding -= 1
+                if self._hold_clock_for[index]:
+                    self._hold_clock_for[index] = False
+                    if self._clock_held and not any(self._hold_clock_for):
+                        self._release_clock()
             elif stamp > now:
                 self._counters.reject(topic, 'future_stamp')
                 return
@@ -721,6 +805,9 @@ class SimNode(Node):
                         throttle_duration_sec=self._warn_ns / _NS)
             return
         if self._phase != 'running' or not self._lockstep:
+            return
+        if self._check_dropout_waits(now) and self._outstanding == 0:
+            self._advance()
             return
         if now - self._last_pub_wall >= self._republish_after_ns * 0.9:
             # The first re-publication of a tick sends only what is still waited for; if the

@@ -33,7 +33,7 @@ from rclpy.serialization import deserialize_message, serialize_message
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Header
 from uav_tactics_control.ros_common import (
-    DIAGNOSTICS_QOS, MISSION_START_QOS, ODOM_QOS, SETPOINT_QOS, TACTIC_QOS)
+    CLOCK_QOS, DIAGNOSTICS_QOS, MISSION_START_QOS, ODOM_QOS, SETPOINT_QOS, TACTIC_QOS)
 from uav_tactics_msgs.msg import TacticDecision
 import yaml
 
@@ -42,6 +42,7 @@ PAPER = ROOT / 'config' / 'scenarios' / 'paper_sim.yaml'
 SIM_YAML = ROOT / 'config' / 'sim.yaml'
 NS = 1_000_000_000
 TICK_NS = 20_000_000
+ODOM_TIMEOUT_NS = 100_000_000  # the controllers' odom_timeout_s (sim dropout_answer_after_s)
 # Keep every sample the sim sends (best effort, so compatible with its depth-1 publishers).
 RECORD_QOS = QoSProfile(depth=5000, reliability=ReliabilityPolicy.BEST_EFFORT)
 
@@ -70,12 +71,18 @@ def policy_pursuit(uid: int, t_ns: int, odom: Odometry) -> tuple[float, float, f
 
 
 class ScriptedUav:
-    """A scripted controller and decision node of one UAV that answer on their own odometry."""
+    """
+    A scripted controller and decision node of one UAV that answer on their own odometry.
+
+    Like mpc_controller (GRAPH.md), the controller also answers a tick of /clock once its own
+    odometry is more than ODOM_TIMEOUT_NS older than the tick (a dropout), holding its last
+    setpoint; ``clock_answered`` lists those ticks.
+    """
 
     def __init__(self, context: Context, uid: int,
                  policy: Callable[[int, int, Odometry], tuple[float, float, float] | None] | None,
                  decision: bool = True, decision_every_ns: int = 500_000_000,
-                 controller: bool = True) -> None:
+                 controller: bool = True, clock: bool = True) -> None:
         self.uid = uid
         self.policy = policy
         self.decision_every_ns = decision_every_ns
@@ -85,7 +92,12 @@ class ScriptedUav:
             self.setpoint_pub = self.controller.create_publisher(
                 PointStamped, 'setpoint', SETPOINT_QOS)
             self.controller.create_subscription(Odometry, 'odom', self._on_odom, ODOM_QOS)
+            if clock:
+                self.controller.create_subscription(Clock, '/clock', self._on_clock, CLOCK_QOS)
         self.answered: list[int] = []
+        self.clock_answered: list[int] = []
+        self._last_odom_ns: int | None = None
+        self._last_answer: tuple[float, float, float] | None = None
         self.decided: list[int] = []
         self.decider = None
         if decision:
@@ -106,10 +118,26 @@ class ScriptedUav:
         if self.answered and self.answered[-1] == t:
             return  # a re-publication of a tick already answered
         self.answered.append(t)
+        self._last_odom_ns = t
+        if self.clock_answered and self.clock_answered[-1] == t:
+            return  # answered stale from the clock already (its odometry came too late)
         answer = None if self.policy is None else self.policy(self.uid, t, odom)
+        self._publish(t, answer)
+
+    def _on_clock(self, msg: Clock) -> None:
+        t = stamp_ns(msg.clock)
+        last = self._last_odom_ns
+        if last is None or t - last <= ODOM_TIMEOUT_NS or t <= last or (
+                self.clock_answered and self.clock_answered[-1] >= t):
+            return
+        self.clock_answered.append(t)
+        self._publish(t, self._last_answer)  # the failsafe hold
+
+    def _publish(self, t_ns: int, answer: tuple[float, float, float] | None) -> None:
         if answer is None:
             return
-        self._msg.header.stamp = odom.header.stamp
+        self._last_answer = answer
+        self._msg.header.stamp.sec, self._msg.header.stamp.nanosec = divmod(t_ns, NS)
         self._msg.point.x, self._msg.point.y, self._msg.point.z = answer
         self.setpoint_pub.publish(self._msg)
 
@@ -352,8 +380,9 @@ def test_holds_at_zero_until_matched_then_publishes_every_topic_at_its_rate(
     assert counters['sim_time_s'] == '2.000' and counters['phase'] == 'done'
 
 
-def run_recorded(h: Harness, scenario: Path, **params: object) -> Recorder:
-    uavs = scripted(h)
+def run_recorded(h: Harness, scenario: Path, uavs: list[ScriptedUav] | None = None,
+                 **params: object) -> Recorder:
+    uavs = scripted(h) if uavs is None else uavs
     recorder = Recorder(h.context, (1, 2, 3), (1,))
     h.add(recorder.node)
     sim = h.start_sim(scenario, expect_recorder=True, **params)
@@ -413,11 +442,58 @@ def test_mocap_dropout_withholds_odometry_and_never_stalls_lockstep(
         harness: Harness, tmp_path: Path) -> None:
     scenario = write_scenario(tmp_path, faults=[
         {'kind': 'mocap_dropout', 'start_s': 0.5, 'duration_s': 0.5, 'uav_ids': [2]}])
-    recorder = run_recorded(harness, scenario, duration_s=2.0)
+    uavs = scripted(harness)
+    recorder = run_recorded(harness, scenario, uavs, duration_s=2.0)
     ticks = [k * TICK_NS for k in range(101)]
     assert sorted(set(recorder.stamps('/uav1/odom'))) == ticks
     assert sorted(set(recorder.stamps('/uav3/odom'))) == ticks
     assert sorted(set(recorder.stamps('/uav2/odom'))) == ticks[:25] + ticks[50:]
+    # Last odometry at t_24: from t_30 on (0.12 s > 0.1 s) every tick of the dropout was
+    # waited for and answered from the clock; t_50 (back) from the odometry.
+    assert uavs[1].clock_answered == ticks[30:50]
+    assert uavs[0].clock_answered == uavs[2].clock_answered == []
+    assert harness.sims[-1][0].counters.get('dropout_answers_missed') == 0
+
+
+def test_all_mocap_lost_paces_the_failsafe_ticks_by_their_answers(
+        harness: Harness, tmp_path: Path) -> None:
+    # Every UAV dropped out: the sim still publishes /clock and waits for the stale answers
+    # from t_30 on, so the failsafe tick is fixed by the stamps. When the odometry returns
+    # (t_50) /clock = t_50 is held back until every controller answered it from its odometry:
+    # none answers t_50 stale from a clock that overtook its odometry. Twice, the same.
+    scenario = write_scenario(tmp_path, faults=[
+        {'kind': 'mocap_dropout', 'start_s': 0.5, 'duration_s': 0.5, 'uav_ids': []}])
+    ticks = [k * TICK_NS for k in range(76)]
+    runs = []
+    for _ in range(2):
+        uavs = scripted(harness)
+        recorder = run_recorded(harness, scenario, uavs, duration_s=1.5)
+        assert harness.spin_until(lambda: all(u.answered[-1] == ticks[-1] for u in uavs), 5.0)
+        for u in uavs:
+            assert u.clock_answered == ticks[30:50], u.uid
+            assert u.answered[:25] == ticks[:25] and u.answered[25:51] == ticks[50:], u.uid
+        counters = harness.sims[-1][0].counters
+        assert counters.get('dropout_answers_missed') == counters.get('clock_hold_timeouts') == 0
+        assert sorted(set(recorder.clock_ns())) == ticks  # every tick's clock, held or not
+        runs.append({u: recorder.by_stamp(f'/uav{u}/odom') for u in (1, 2, 3)})
+        harness.close()
+    assert runs[0] == runs[1]
+
+
+def test_a_dropped_out_controller_that_never_answers_is_given_up(
+        harness: Harness, tmp_path: Path) -> None:
+    scenario = write_scenario(tmp_path, faults=[
+        {'kind': 'mocap_dropout', 'start_s': 0.2, 'duration_s': 0.3, 'uav_ids': [3]}])
+    h = harness
+    uavs = scripted(h, uav_ids=(1, 2))
+    silent = ScriptedUav(h.context, 3, policy_pursuit, clock=False)  # never answers a dropout
+    h.add(*silent.nodes)
+    run_recorded(h, scenario, uavs + [silent], duration_s=1.0,
+                 dropout_answer_wait_s=0.3)
+    assert silent.clock_answered == []
+    # Waited for once at t_15 (0.30 s - 0.18 s > 0.1 s), then not during the rest of it.
+    assert h.sims[-1][0].counters.get('dropout_answers_missed') == 1
+    assert h.spin_until(lambda: silent.answered[-1] == NS, 5.0)
 
 
 def test_pose_noise_and_wind_appear_on_the_odometry(harness: Harness, tmp_path: Path) -> None:
