@@ -275,6 +275,38 @@ def evaluate_targets(results: list[dict[str, Any]],
     return rows
 
 
+def add_derived(r: dict[str, Any]) -> dict[str, Any]:
+    """
+    Add ``cpu_s_per_sim_s`` to a case: mission-window CPU seconds per second of sim time.
+
+    Less sensitive to a loaded machine than the speed (it is what the graph costs, not what it
+    got), and the peers' ratio of it is the cost ratio.
+    """
+    cpu = _get(r, 'cpu', 'mission', 'cpu_s')
+    sim_s = r.get('sim_s')
+    r['cpu_s_per_sim_s'] = cpu / sim_s if cpu is not None and sim_s else None
+    return r
+
+
+def peer_ratios(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Return graph / prototype ratios of speed and CPU cost for N = 3 and 10 (same run)."""
+    by_label = {r['label']: r for r in results if r.get('status') == 'done'}
+    out = []
+    for proto, peers in (('proto3', 'paper3-lockstep'), ('proto10', 'n10-lockstep')):
+        p = by_label.get(proto)
+        if p is None:
+            continue
+        for r in results:
+            if r.get('name') != peers or r.get('status') != 'done':
+                continue
+            speed = (r['speed'] / p['speed'] if r.get('speed') and p.get('speed') else None)
+            cost = (r['cpu_s_per_sim_s'] / p['cpu_s_per_sim_s']
+                    if r.get('cpu_s_per_sim_s') and p.get('cpu_s_per_sim_s') else None)
+            out.append({'graph': r['label'], 'prototype': proto, 'speed_ratio': speed,
+                        'cpu_cost_ratio': cost})
+    return out
+
+
 def _fmt(v: Any, digits: int = 1) -> str:
     if v is None or (isinstance(v, float) and math.isnan(v)):
         return '-'
@@ -285,13 +317,14 @@ def _fmt(v: Any, digits: int = 1) -> str:
 
 def markdown_table(results: list[dict[str, Any]]) -> str:
     """Return the README table of the cases (one row per case)."""
-    head = ('| case | N | mode | sim s | speed | CPU % (mission) | latency med / p99 [ms] | '
-            'lateness med / p99 [ms] | MPC cb p99 [ms] | missed inner / MPC | load |')
-    lines = [head, '|' + '---|' * 11]
+    head = ('| case | N | mode | sim s | speed | CPU % (mission) | CPU s / sim s | '
+            'latency med / p99 [ms] | lateness med / p99 [ms] | MPC cb p99 [ms] | '
+            'missed inner / MPC | load |')
+    lines = [head, '|' + '---|' * 12]
     for r in results:
         if r.get('status') == 'skipped':
             lines.append(f"| {r['label']} | {r['uavs']} | skipped ({r.get('reason', '')}) "
-                         '| | | | | | | | |')
+                         '| | | | | | | | | |')
             continue
         t = r.get('timing') or {}
         mode = 'lockstep' if r.get('speed_arg') is None else f"free x{r['speed_arg']:g}"
@@ -301,6 +334,7 @@ def markdown_table(results: list[dict[str, Any]]) -> str:
         lines.append(
             f"| {r['label']} | {r['uavs']} | {mode} | {_fmt(r.get('sim_s'))} | "
             f"{_fmt(r.get('speed'), 2)}x | {_fmt(_get(r, 'cpu', 'mission_pct'), 0)} | "
+            f"{_fmt(r.get('cpu_s_per_sim_s'), 3)} | "
             f"{_fmt(lat.get('median'))} / {_fmt(lat.get('p99'))} | "
             f"{_fmt(late.get('median'))} / {_fmt(late.get('p99'))} | "
             f"{_fmt(_get(t, 'callback_mpc_ms', 'p99'))} | {missed} | "
@@ -798,7 +832,7 @@ def bench(args: argparse.Namespace) -> int:
             print(f'{case.label}: skipped (budget of {args.budget_s:g} s used)', flush=True)
             continue
         runner = run_graph if case.kind == 'graph' else run_proto
-        r = {**base, **runner(case, work, args)}
+        r = add_derived({**base, **runner(case, work, args)})
         results.append(r)
         print(_summary_line(r), flush=True)
     targets = evaluate_targets(results)
@@ -824,9 +858,11 @@ def bench(args: argparse.Namespace) -> int:
                         'that made the tick due; lockstep: tick callback start after the '
                         'reception of its odometry',
             'mpc_missed': 'MPC periods without a solve plus solves after the first inner tick '
-                          'of their period'},
+                          'of their period',
+            'cpu_s_per_sim_s': 'mission-window CPU seconds (all processes of the case) per sim '
+                               'second'},
         'wall_s': time.monotonic() - started,
-        'cases': results, 'targets': targets,
+        'cases': results, 'peer_ratios': peer_ratios(results), 'targets': targets,
         'all_targets_pass': bool(targets) and all(t['pass'] for t in targets),
         'table_md': markdown_table(results),
     }
@@ -840,9 +876,30 @@ def bench(args: argparse.Namespace) -> int:
     for t in targets:
         print(f"{t['id']} {t['case']}: {t['description']}: {_fmt(t['value'], 2)} {t['op']} "
               f"{t['bound']:g}: {'pass' if t['pass'] else 'FAIL'}")
+    for pr in doc['peer_ratios']:
+        print(f"{pr['graph']} / {pr['prototype']}: speed x{_fmt(pr['speed_ratio'], 3)}, CPU per "
+              f"sim s x{_fmt(pr['cpu_cost_ratio'], 2)}")
     print(f'wrote {out} ({doc["wall_s"]:.0f} s)')
     if args.work_dir is None and not args.keep:
         shutil.rmtree(work, ignore_errors=True)
+    return 0
+
+
+def recompute(path: Path) -> int:
+    """Recompute the derived numbers, targets and table of a results file (nothing is run)."""
+    doc = json.loads(path.read_text(encoding='utf-8'))
+    results = [add_derived(r) if r.get('status') != 'skipped' else r for r in doc['cases']]
+    doc['peer_ratios'] = peer_ratios(results)
+    doc['targets'] = evaluate_targets(results)
+    doc['all_targets_pass'] = bool(doc['targets']) and all(t['pass'] for t in doc['targets'])
+    doc['table_md'] = markdown_table(results)
+    doc.setdefault('definitions', {})['cpu_s_per_sim_s'] = (
+        'mission-window CPU seconds (all processes of the case) per sim second')
+    tmp = path.with_name(path.name + '.tmp')
+    tmp.write_text(json.dumps(_nan_to_none(doc), indent=1, allow_nan=False) + '\n',
+                   encoding='utf-8')
+    os.replace(tmp, path)
+    print(doc['table_md'])
     return 0
 
 
@@ -891,7 +948,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument('--work-dir', type=Path, default=None,
                    help='keep the run folders here (default: a temporary folder, removed)')
     p.add_argument('--keep', action='store_true', help='keep the temporary run folders')
+    p.add_argument('--recompute', type=Path, default=None, metavar='FILE',
+                   help='run nothing: recompute the derived numbers, targets and table of a '
+                        'results file in place')
     args = p.parse_args(argv)
+    if args.recompute is not None:
+        return recompute(args.recompute)
     return bench(args)
 
 

@@ -103,10 +103,25 @@ def test_markdown_table_and_nan_free_json() -> None:
                                       'reason': 'budget'}])
     lines = table.splitlines()
     assert len(lines) == 4
-    assert '| n10-free | 10 | free x1 | 30.0 | 1.00x | 150 | 1.0 / - |' in lines[2]
+    assert '| n10-free | 10 | free x1 | 30.0 | 1.00x | 150 | - | 1.0 / - |' in lines[2]
     assert 'skipped (budget)' in lines[3]
     assert graph._nan_to_none({'a': [math.nan, 1.0], 'b': math.inf}) == {'a': [None, 1.0],
                                                                          'b': None}
+
+
+def test_cpu_cost_and_peer_ratios() -> None:
+    proto = graph.add_derived({'name': 'proto3', 'label': 'proto3', 'status': 'done',
+                               'speed': 8.0, 'sim_s': 60.0, 'cpu': {'mission': {'cpu_s': 6.0}}})
+    assert proto['cpu_s_per_sim_s'] == pytest.approx(0.1)
+    real = graph.add_derived({'name': 'paper3-lockstep', 'label': 'paper3-lockstep',
+                              'status': 'done', 'speed': 2.0, 'sim_s': 240.0,
+                              'cpu': {'mission': {'cpu_s': 96.0}}})
+    failed = graph.add_derived({'name': 'paper3-lockstep', 'label': 'x', 'status': 'timeout',
+                                'sim_s': None, 'cpu': {'mission': None}})
+    assert failed['cpu_s_per_sim_s'] is None
+    ratios = graph.peer_ratios([proto, real, failed])
+    assert ratios == [{'graph': 'paper3-lockstep', 'prototype': 'proto3', 'speed_ratio': 0.25,
+                       'cpu_cost_ratio': pytest.approx(4.0)}]
 
 
 def test_plan_cases_durations_and_compose_modes() -> None:
