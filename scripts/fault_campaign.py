@@ -2,13 +2,15 @@
 """
 Run the fault-injection campaign (config/scenarios/fault_*.yaml) and write its table.
 
-Usage: scripts/fault_campaign.py [NAME ...] [--short] [--out DIR] [--table FILE] [--hil].
+Usage: scripts/fault_campaign.py [NAME ...] [--short] [--out DIR] [--table FILE]
+[--hil | --hil-only].
 Each scenario runs through the launcher (one at a time, in its own process), records a bag, is
 judged from the bag (uav_tactics_tools.faults.analyse) into ``<out>/<name>/fault.json``, and the
 table of every judged run is written to ``--table`` (default docs/fault_campaign.md). ``--short``
 runs the CI window of each scenario (SHORT_S below) and skips its ``full_only`` criteria. HIL
 scenarios (a ``gumstix_drop`` fault) run on launch_lab.py --hil; ``--hil`` runs the sim-tier
-scenarios on the HIL emulators too. Exits 0 only when every run passes.
+scenarios on the HIL emulators too, ``--hil-only`` on the HIL emulators only (HIL_TIER lists the
+sim-tier faults that the full tier also runs there). Exits 0 only when every run passes.
 """
 
 import argparse
@@ -40,6 +42,24 @@ SHORT_S = {
     'fault_solver_failure': 30.0,
     'fault_fleeing_target': 45.0,
 }
+
+# The sim-tier faults that also run on the HIL emulators in the full tier (launch_lab.py --hil,
+# real time): a mocap dropout becomes fake_motive ``CTL untrack`` / ``CTL track`` of the UAVs'
+# rigid bodies (uav_tactics_tools.faults), a kill is the launcher's SIGKILL and respawn, the
+# solver failure and the receive-path packet fault are node parameters, and a fleeing target is
+# fake_motive's moving target body. Every one of them, since each has a real-time counterpart.
+HIL_TIER = (
+    'fault_fleeing_target',
+    'fault_kill_controller',
+    'fault_kill_decision',
+    'fault_mocap_all_2s',
+    'fault_mocap_encirclement_0p5s',
+    'fault_mocap_encirclement_3s',
+    'fault_mocap_formation_0p5s',
+    'fault_mocap_formation_3s',
+    'fault_packets_loss_delay',
+    'fault_solver_failure',
+)
 
 HEADER = (
     'Every fault of issue 7 item 1 as a scenario file (`config/scenarios/fault_*.yaml`, each '
@@ -131,8 +151,11 @@ def main(argv: list[str]) -> int:
     p = argparse.ArgumentParser(prog='fault_campaign.py', description=__doc__.splitlines()[1])
     p.add_argument('names', nargs='*', help='fault scenarios (default: every fault_*.yaml)')
     p.add_argument('--short', action='store_true', help='the CI windows (SHORT_S)')
-    p.add_argument('--hil', action='store_true',
-                   help='run the sim-tier scenarios on the HIL emulators as well')
+    tier = p.add_mutually_exclusive_group()
+    tier.add_argument('--hil', action='store_true',
+                      help='run the sim-tier scenarios on the HIL emulators as well')
+    tier.add_argument('--hil-only', action='store_true',
+                      help='run every scenario on the HIL emulators only')
     p.add_argument('--out', type=Path, default=None,
                    help='campaign folder (default runs/faults-<time>)')
     p.add_argument('--table', type=Path, default=root / 'docs' / 'fault_campaign.md',
@@ -157,10 +180,10 @@ def main(argv: list[str]) -> int:
     for name in names:
         path = root / 'config' / 'scenarios' / f'{name}.yaml'
         hil_only = path.exists() and is_hil(path)
-        if not hil_only:
+        if not hil_only and not args.hil_only:
             jobs.append((name, False))
-        if (hil_only and not args.short) or args.hil:  # the CI windows are on the sim only
-            jobs.append((name, True))
+        if (hil_only and not args.short) or args.hil or args.hil_only:
+            jobs.append((name, True))  # the CI windows (--short alone) are on the sim only
     status = 0
     docs = []
     for name, hil in jobs:

@@ -5,8 +5,10 @@ CI tier: a short window (SHORT_S of scripts/fault_campaign.py, 30-60 s of sim ti
 sim-tier fault scenario, one after the other, each judged from its bag by
 uav_tactics_tools.faults.analyse (valid setpoints, 0.6 m separation, failsafe timing from
 ControllerState, the fault's own expected outcome, criteria outside the fault window). The full
-tier (./scripts/test --full) runs every scenario in full: the sim-tier ones on the sim, the
-Gumstix link drop on the HIL emulators (launch_lab.py --hil).
+tier (./scripts/test --full) runs every scenario in full: the sim-tier ones on the sim and (those
+of fault_campaign.HIL_TIER) on the HIL emulators in real time (launch_lab.py --hil: mocap
+dropouts as fake_motive untrack/track, kills, solver failure, packet faults, a fleeing target),
+and the Gumstix link drop on the HIL emulators only.
 Pure tests of the judgement and the run glue come first (no DDS).
 """
 
@@ -45,6 +47,7 @@ def test_every_fault_of_issue_7_has_a_scenario() -> None:
         assert any(c.criterion_id == 'SEP' for c in sc.criteria), name
         assert name in fault_campaign.SHORT_S or faults.is_hil(SCENARIOS / f'{name}.yaml'), name
         assert 30.0 <= fault_campaign.SHORT_S.get(name, 30.0) <= 60.0
+    assert set(fault_campaign.HIL_TIER) <= set(SIM_TIER)
     durations = sorted({f.duration_s for _, f in kinds['mocap_dropout'] if len(f.uav_ids) == 1})
     assert durations == [0.5, 3.0]
     assert any(not f.uav_ids and f.duration_s == 2.0 for _, f in kinds['mocap_dropout'])
@@ -110,6 +113,23 @@ def test_fault_window_of_a_kill_runs_from_the_kill_to_the_respawn() -> None:
     assert faults.fault_window(sc, {}) is None  # flight-long: judged throughout
 
 
+def test_hil_dropout_window_and_respawn_time_come_from_the_run() -> None:
+    # HIL: fake_motive untracks when the launcher's mission clock reaches the start, late.
+    run = _run_with_dropout(15.10, 15.50)
+    o = run.odom[3]
+    keep = (o['t'] < 15.04 - 1e-9) | (o['t'] >= 15.56 - 1e-9)
+    run.odom[3] = {k: v[keep] for k, v in o.items()}
+    lo, hi, note = faults._observed_dropout(run, [3], 15.0, 15.5, 0.1)
+    assert (lo, hi) == (pytest.approx(15.02), pytest.approx(15.56)) and 'HIL' in note
+    assert faults._observed_dropout(run, [1], 15.0, 15.5, 0.1)[:2] == (15.0, 15.5)  # no gap
+    summary = {'events': [{'event': 'kill', 't_s': 15.03, 'wall_s': 40.0},
+                          {'event': 'respawn', 't_s': None, 'wall_s': 40.25}]}
+    kills, resp = faults._event_times(summary)
+    assert resp[0]['t_s'] == pytest.approx(15.28) and kills[0]['t_s'] == 15.03
+    sc = load_scenario(SCENARIOS / 'fault_kill_controller.yaml')
+    assert faults.fault_window(sc, summary) == (15.03, pytest.approx(15.28))
+
+
 def test_solver_failure_becomes_the_controller_test_parameters(tmp_path: Path) -> None:
     if not (ROOT / 'install' / 'lib' / 'qball_driver' / 'sim').exists():
         pytest.skip('needs the colcon build (scripts/setup)')
@@ -172,3 +192,15 @@ def test_fault_short_window_on_the_sim(tmp_path: Path, name: str) -> None:
 def test_fault_full_run(tmp_path: Path, name: str) -> None:
     # sim-tier scenarios on the sim, gumstix_drop on the HIL emulators (launch_lab.py --hil)
     _campaign(tmp_path, name, timeout_s=1800.0)
+
+
+@pytest.mark.full
+@pytest.mark.ros
+@pytest.mark.parametrize('name', fault_campaign.HIL_TIER)
+def test_fault_full_run_on_the_hil_emulators(tmp_path: Path, name: str) -> None:
+    # real time: fake_motive, qball_driver and fake_gumstix per UAV on 127.0.0.1
+    doc = _campaign(tmp_path, name, '--hil-only', timeout_s=1800.0)
+    assert doc['tier'] == 'hil-full'
+    if 'mocap' in name:
+        assert any(c['name'] == 'hil_dropout_window' for c in doc['checks'])
+        assert doc['time_to_failsafe_s'] is not None

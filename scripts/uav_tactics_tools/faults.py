@@ -243,10 +243,11 @@ def fault_window(scenario: Scenario, summary: dict[str, Any]) -> tuple[float, fl
     (from ``launch.json``); a flight-long fault (``duration_s`` 0 and not a kill) has none.
     """
     lo, hi = math.inf, -math.inf
+    kill_events, resp_events = _event_times(summary)
     for f in scenario.faults:
         if f.kind == 'kill_node':
-            kills = [e['t_s'] for e in _events(summary, 'kill') if e.get('t_s') is not None]
-            resp = [e['t_s'] for e in _events(summary, 'respawn') if e.get('t_s') is not None]
+            kills = [e['t_s'] for e in kill_events if e.get('t_s') is not None]
+            resp = [e['t_s'] for e in resp_events if e.get('t_s') is not None]
             lo = min(lo, min(kills, default=f.start_s))
             hi = max(hi, max(resp, default=f.start_s))
         elif f.kind == 'solver_failure':
@@ -301,6 +302,37 @@ def _timeout_checks(run: RunData, uids: list[int], start: float, end: float,
     ttf = (max(t_fs_all) - start) if t_fs_all and len(t_fs_all) == len(uids) else None
     ttr = (max(t_rec_all) - end) if t_rec_all and len(t_rec_all) == len(uids) else None
     return checks, ttf, ttr
+
+
+def _observed_dropout(run: RunData, uids: list[int], start: float, end: float,
+                      timeout_s: float) -> tuple[float, float, str]:
+    """
+    Return the dropout window as the odometry shows it (HIL: fake_motive untracks in real time).
+
+    On the HIL tier the launcher sends ``CTL untrack`` / ``CTL track`` when its mission clock
+    reaches the fault's start and end, a few tens of ms late on a loaded machine, so the window is
+    taken from the odometry: from just after the last sample before the first gap longer than the
+    odometry timeout that begins near the fault's start, to the first sample after it (the latest
+    over ``uids``). Returns ``(start, end, note)``; the nominal window if no such gap is seen.
+    """
+    lo: list[float] = []
+    hi: list[float] = []
+    for u in uids:
+        t = run.odom[u]['t']
+        if len(t) < 2:
+            continue
+        gaps = np.flatnonzero((np.diff(t) > timeout_s) & (t[:-1] >= start - 1.0)
+                              & (t[:-1] <= end))
+        if not len(gaps):
+            continue
+        g = int(gaps[0])
+        lo.append(float(t[g]) + EPS)
+        hi.append(float(t[g + 1]))
+    if len(lo) != len(uids):
+        return start, end, 'no odometry gap found: the nominal window'
+    lo_s, hi_s = max(lo), max(hi)
+    return lo_s, hi_s, (f'HIL: odometry gap [{lo_s:.3f}, {hi_s:.3f}) s for the commanded '
+                        f'[{start:g}, {end:g}) s')
 
 
 def _leader(scenario: Scenario, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -390,9 +422,28 @@ def _gumstix_checks(bag: Path, uids: list[int]) -> list[Check]:
     return checks
 
 
+Events = list[dict[str, Any]]
+
+
+def _event_times(summary: dict[str, Any]) -> tuple[Events, Events]:
+    """
+    Return the launcher's kill and respawn events with a mission time ``t_s`` each.
+
+    Lab and HIL runs log a respawn without a mission time: it is the kill's mission time plus
+    the wall time between the two events.
+    """
+    kills = [dict(e) for e in _events(summary, 'kill')]
+    resp = [dict(e) for e in _events(summary, 'respawn')]
+    for e in resp:
+        if e.get('t_s') is None and kills and kills[0].get('t_s') is not None \
+                and e.get('wall_s') is not None and kills[0].get('wall_s') is not None:
+            e['t_s'] = kills[0]['t_s'] + (e['wall_s'] - kills[0]['wall_s'])
+    return kills, resp
+
+
 def _kind_checks(run: RunData, bag: Path, summary: dict[str, Any], timeout_s: float,
-                 inner_dt: float, max_solver_failures: int) -> tuple[list[Check], float | None,
-                                                                     float | None]:
+                 inner_dt: float, max_solver_failures: int,
+                 lab: bool = False) -> tuple[list[Check], float | None, float | None]:
     sc = run.scenario
     checks: list[Check] = []
     ttf: float | None = None
@@ -400,9 +451,12 @@ def _kind_checks(run: RunData, bag: Path, summary: dict[str, Any], timeout_s: fl
     for f in sc.faults:
         uids = list(f.uav_ids or sc.uav_ids)
         if f.kind == 'mocap_dropout':
-            end = f.start_s + f.duration_s
-            c, a, b = _timeout_checks(run, uids, f.start_s, end, timeout_s, inner_dt)
-            checks += c + _follower_checks(run, uids, f.start_s, end)
+            start, end = f.start_s, f.start_s + f.duration_s
+            if lab:
+                start, end, note = _observed_dropout(run, uids, start, end, timeout_s)
+                checks.append(Check('hil_dropout_window', True, note))
+            c, a, b = _timeout_checks(run, uids, start, end, timeout_s, inner_dt)
+            checks += c + _follower_checks(run, uids, start, end)
             ttf, ttr = a, b
         elif f.kind == 'packet_loss':
             for u in sc.uav_ids:
@@ -420,8 +474,7 @@ def _kind_checks(run: RunData, bag: Path, summary: dict[str, Any], timeout_s: fl
                                 f'({dropped})'))
         elif f.kind == 'kill_node':
             node = str(f.value('node', 'mpc_controller'))
-            kills = _events(summary, 'kill')
-            resp = _events(summary, 'respawn')
+            kills, resp = _event_times(summary)
             checks.append(Check('killed_and_respawned', len(kills) == len(uids) == len(resp),
                                 f'{len(kills)} kills, {len(resp)} respawns of {node}'))
             if not kills or not resp:
@@ -604,7 +657,7 @@ def analyse(bag: Path, summary: dict[str, Any], root: Path, short: bool = False,
                         'whole run'))
     checks.append(Check('separation', sep.passed, f'min {sep.value:.3f} m ({sep.note}), whole '
                         'run'))
-    kind_checks, ttf, ttr = _kind_checks(run, bag, summary, timeout_s, inner_dt, max_fail)
+    kind_checks, ttf, ttr = _kind_checks(run, bag, summary, timeout_s, inner_dt, max_fail, lab)
     checks += kind_checks
     flee, t_join = _flee_checks(run, sc)
     checks += flee
