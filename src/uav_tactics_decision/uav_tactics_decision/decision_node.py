@@ -710,11 +710,27 @@ class TacticDecisionNode(Node):
             self._answered_tick_ns = tick
 
     def _targets_ready(self, tick_ns: int) -> bool:
-        """Return whether every target seen since the previous decision tick has its t_k sample."""
+        """
+        Return whether every target that should have a t_k sample has it.
+
+        That is every target seen since the previous decision tick, and every target of the
+        scenario that has appeared by t_k: the sim publishes a target only once it has
+        appeared, so without the second rule a node whose own odometry of the appearance tick
+        arrived before the target's would decide without it while its peers decide with it,
+        and the capacity rule would rank on different data (paper_lab: UAV2 won the race
+        against the nearer UAV1). A target in a mocap dropout sends nothing: the tick then
+        waits ``lockstep_wait_s`` and is answered without it.
+        """
         period = self._decision_period_ns
         for sample in self._targets.values():
             if tick_ns - period - _TICK_TOLERANCE_NS <= sample.stamp_ns \
                     < tick_ns - _TICK_TOLERANCE_NS:
+                return False
+        mission_s = self._mission_s(tick_ns)
+        for spec in self._cfg.targets:
+            sample = self._targets.get(spec.target_id)
+            if mission_s >= spec.appear_s and (sample is None or sample.stamp_ns < tick_ns
+                                               - _TICK_TOLERANCE_NS):
                 return False
         return True
 
