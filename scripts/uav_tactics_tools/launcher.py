@@ -24,11 +24,13 @@ from uav_tactics_decision.auth import AuthError, load_keys, make_key_file
 import yaml
 
 __all__ = [
+    'COMPOSE_MODES',
     'LaunchError',
     'LaunchOptions',
     'NodeSpec',
     'RunPlan',
     'command_line',
+    'compose_processes',
     'default_root',
     'network_environment',
     'params_document',
@@ -38,6 +40,8 @@ __all__ = [
 ]
 
 DEFAULT_SPLIT_S = 10.0
+COMPOSE_MODES = ('none', 'uav', 'all')
+COMPOSE_EXECUTORS = ('lean', 'single')
 LAB_FILE_VERSION = 1
 # fake_motive's pose port (fake_gumstix -> fake_motive), 127.0.0.1 only.
 HIL_POSE_PORT = 11520
@@ -74,6 +78,12 @@ class LaunchOptions:
     """Target packet authentication; None: on in the lab (and HIL), off in the sim."""
     keys_file: Path | None = None
     """Key file; None: ``config/keys/lab_keys.yaml`` in the lab, a new run key file otherwise."""
+    compose: str = 'none'
+    """Processes: ``none`` (one per node), ``uav`` (one per UAV), ``all`` (one for the graph)."""
+    compose_recorder: bool = False
+    """With ``compose='all'``: the recorder joins the graph's process too."""
+    compose_executor: str = 'lean'
+    """The executor of a compose host (``lean`` or ``single``, see compose_host.py)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -97,6 +107,8 @@ class NodeSpec:
     extra_args: tuple[str, ...] = ()
     group: str = ''
     ros: bool = True
+    members: tuple['NodeSpec', ...] = ()
+    """A compose host (``--compose``): the nodes it hosts; empty for a node's own process."""
 
     @property
     def fqn(self) -> str:
@@ -128,6 +140,17 @@ class RunPlan:
     duration_s: float
     record_dir: Path | None
     hil_events: tuple[tuple[float, bytes], ...] = ()
+    processes: tuple[NodeSpec, ...] = ()
+    """What the supervisor starts: the nodes, or the compose hosts and the nodes left alone."""
+    compose: str = 'none'
+
+    @property
+    def sim_key(self) -> str:
+        """Return the key of the process that runs the sim (``''`` without a sim)."""
+        for p in self.processes or self.nodes:
+            if (p.name == 'sim' and not p.members) or any(m.name == 'sim' for m in p.members):
+                return p.key
+        return ''
 
 
 def command_line(spec: NodeSpec, params_file: Path) -> list[str]:
@@ -136,7 +159,15 @@ def command_line(spec: NodeSpec, params_file: Path) -> list[str]:
 
     ``<exe> [args] --ros-args -r __ns:=<ns> -r __node:=<name> --params-file <config>...
     --params-file <run>/params.yaml`` (no ``__ns`` remap for a node in the root namespace).
+    A compose host is ``<python> compose_host.py`` then, per hosted node, ``--node <name>`` and
+    that node's own ``--ros-args ...`` part.
     """
+    if spec.members:
+        cmd = [*spec.prefix, str(spec.executable), *spec.extra_args]
+        for m in spec.members:
+            own = command_line(m, params_file)
+            cmd += ['--node', m.name, *own[own.index('--ros-args'):]]
+        return cmd
     if not spec.ros:
         return [*spec.prefix, str(spec.executable), *spec.extra_args]
     cmd = [*spec.prefix, str(spec.executable), *spec.extra_args, '--ros-args']
@@ -170,7 +201,11 @@ def respawn_enabled(spec: NodeSpec, respawn: Iterable[str]) -> bool:
 
     An entry is a fully qualified name (``/uav1/mpc_controller``), the same without the
     leading slash, or a bare node name (``mpc_controller``: every UAV's), or ``*`` (every node).
+    A compose host is respawned (as a whole) when the list names any node it hosts.
     """
+    respawn = list(respawn)
+    if spec.members:
+        return any(respawn_enabled(m, respawn) for m in spec.members)
     for entry in respawn:
         e = entry.strip()
         if e in ('*', spec.name, spec.fqn, spec.key):
@@ -199,6 +234,106 @@ def network_environment(root: Path, env: dict[str, str] | None = None) -> dict[s
         raise LaunchError(f'{script}: expected {len(names)} values, got {out!r}')
     base.update(dict(zip(names, out)))
     return base
+
+
+# ---- compose hosts (issue 6) ------------------------------------------------------------------
+
+COMPOSABLE = ('sim', 'mpc_controller', 'tactic_decision', 'recorder')
+
+
+def compose_processes(nodes: Iterable[NodeSpec], mode: str, root: Path,
+                      recorder: bool = False, executor: str = 'lean') -> tuple[NodeSpec, ...]:
+    """
+    Group the nodes of a plan into the processes the supervisor starts.
+
+    Parameters
+    ----------
+    nodes
+        The plan's nodes, in start order.
+    mode
+        ``none``: every node its own process (as before). ``uav``: per UAV one host with that
+        UAV's mpc_controller and tactic_decision. ``all``: one host ``graph`` with the sim and
+        every mpc_controller and tactic_decision. A qball_driver, the HIL emulators and (unless
+        ``recorder``) the recorder keep a process of their own.
+    root
+        Workspace root (the host is ``scripts/uav_tactics_tools/compose_host.py``).
+    recorder
+        With ``all``: the recorder joins the host.
+    executor
+        The hosts' executor (``--executor`` of compose_host.py).
+
+    Returns
+    -------
+    tuple of NodeSpec
+        The processes; a host has ``members`` and the key ``uav<i>`` or ``graph``, and starts
+        where its first member would have started.
+
+    """
+    nodes = list(nodes)
+    if mode not in COMPOSE_MODES:
+        raise LaunchError(f'--compose must be one of {", ".join(COMPOSE_MODES)}, got {mode!r}')
+    if executor not in COMPOSE_EXECUTORS:
+        raise LaunchError(f'--compose-executor must be one of {", ".join(COMPOSE_EXECUTORS)}, '
+                          f'got {executor!r}')
+    if mode == 'none':
+        return tuple(nodes)
+
+    def host_of(n: NodeSpec) -> str:
+        if not n.ros or n.name not in COMPOSABLE:
+            return ''
+        if n.name == 'recorder':
+            return 'graph' if mode == 'all' and recorder else ''
+        if n.name == 'sim':
+            return 'graph' if mode == 'all' else ''
+        return n.group if mode == 'uav' else 'graph'
+
+    members: dict[str, list[NodeSpec]] = {}
+    order: list[Any] = []
+    for n in nodes:
+        h = host_of(n)
+        if not h:
+            order.append(n)
+            continue
+        if h not in members:
+            members[h] = []
+            order.append(h)
+        members[h].append(n)
+    out = []
+    exe = root / 'scripts' / 'uav_tactics_tools' / 'compose_host.py'
+    for item in order:
+        if isinstance(item, NodeSpec):
+            out.append(item)
+        elif len(members[item]) == 1:  # nothing to share (e.g. --only sim with --compose all)
+            out.append(members[item][0])
+        else:
+            out.append(NodeSpec(name=item, namespace='', package='scripts', executable=exe,
+                                prefix=(sys.executable,), group=item,
+                                extra_args=() if executor == 'lean' else ('--executor', executor),
+                                members=tuple(members[item])))
+    return tuple(out)
+
+
+def _check_compose(processes: Iterable[NodeSpec], scenario: Scenario, mode: str) -> None:
+    """Refuse what a shared process cannot do: kill one of its nodes, respawn the sim's host."""
+    hosted = {m.key: p for p in processes for m in p.members}
+    for f in scenario.faults:
+        if f.kind != 'kill_node':
+            continue
+        node = str(f.value('node', 'mpc_controller'))
+        for i in f.uav_ids or scenario.uav_ids:
+            if f'uav{i}/{node}' in hosted:
+                raise LaunchError(
+                    f'--compose {mode}: the scenario {scenario.name!r} kills /uav{i}/{node} '
+                    f'(fault kill_node at {f.start_s:g} s), but that node shares the process '
+                    f'{hosted[f"uav{i}/{node}"].key!r} with others; run it with --compose none')
+    for p in processes:
+        if any(m.name == 'sim' for m in p.members):
+            named = [m.fqn for m in p.members if respawn_enabled(m, scenario.respawn)]
+            if named:
+                raise LaunchError(
+                    f'--compose {mode}: the scenario {scenario.name!r} respawns '
+                    f'{", ".join(named)}, but a respawn of the process {p.key!r} would restart '
+                    'the sim and the mission; run it with --compose uav or none')
 
 
 # ---- validation --------------------------------------------------------------------------------
@@ -554,6 +689,14 @@ def prepare_run(options: LaunchOptions, root: Path | None = None,
             _check_params_file(f)
     if not nodes:
         raise LaunchError('nothing to start (check --only)')
+    if options.compose_recorder and options.compose != 'all':
+        raise LaunchError('--compose-recorder needs --compose all')
+    processes = compose_processes(nodes, options.compose, root, options.compose_recorder,
+                                  options.compose_executor)
+    _check_compose(processes, scenario, options.compose)
+    for p in processes:
+        if p.members:
+            _check_executable(p)
     if write:
         run_dir.mkdir(parents=True, exist_ok=True)
         _atomic_write(scenario_file, yaml.safe_dump(document, sort_keys=False))
@@ -564,7 +707,7 @@ def prepare_run(options: LaunchOptions, root: Path | None = None,
                    use_sim_time=sim_time,
                    publish_mission_start=options.lab and 'mission' in selected,
                    duration_s=scenario.duration_s, record_dir=record_dir,
-                   hil_events=tuple(hil_events))
+                   hil_events=tuple(hil_events), processes=processes, compose=options.compose)
 
 
 def _atomic_write(path: Path, text: str) -> None:

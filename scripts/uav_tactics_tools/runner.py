@@ -19,9 +19,9 @@ import sys
 import time
 from typing import Any
 
-from uav_tactics_tools.launcher import (command_line, default_root, LaunchError, LaunchOptions,
-                                        network_environment, parse_only, prepare_run,
-                                        respawn_enabled, RunPlan)
+from uav_tactics_tools.launcher import (command_line, COMPOSE_MODES, default_root, LaunchError,
+                                        LaunchOptions, network_environment, parse_only,
+                                        prepare_run, respawn_enabled, RunPlan)
 
 __all__ = ['build_parser', 'main']
 
@@ -37,7 +37,8 @@ def build_parser(lab: bool) -> argparse.ArgumentParser:
     what = 'the lab (one qball_driver per UAV)' if lab else 'the simulation (one sim node)'
     p = argparse.ArgumentParser(
         prog='launch_lab.py' if lab else 'launch_sim.py',
-        description=f'Start every node of a scenario on {what}, each in its own process.')
+        description=f'Start every node of a scenario on {what}, each in its own process '
+                    '(or, with --compose, several nodes per process).')
     p.add_argument('--scenario', default='paper_lab' if lab else 'paper_sim',
                    help='scenario name (config/scenarios/<name>.yaml) or path')
     p.add_argument('--uavs', type=int, default=None, help='scale the line abreast to N UAVs')
@@ -62,6 +63,18 @@ def build_parser(lab: bool) -> argparse.ArgumentParser:
                    help='record every topic into the rosbag2 bag DIR (must not exist)')
     p.add_argument('--split-s', type=float, default=10.0,
                    help='close a bag file every SPLIT_S seconds of wall time [s]')
+    p.add_argument('--compose', choices=COMPOSE_MODES, default='none',
+                   help='processes: none (every node its own, the default), uav (per UAV one '
+                        'process with its mpc_controller and tactic_decision), all (one '
+                        'process with ' + ('every controller and decision node; each '
+                                           'qball_driver keeps its own' if lab else
+                                           'the sim and every controller and decision node')
+                        + '; the recorder keeps its own); one executor per process')
+    p.add_argument('--compose-recorder', action='store_true',
+                   help='with --compose all: the recorder joins that process too')
+    p.add_argument('--compose-executor', choices=('lean', 'single'), default='lean',
+                   help="executor of a shared process: lean (the default; rclpy's "
+                        'SingleThreadedExecutor off the hot path) or single (the plain one)')
     p.add_argument('--only', default=None,
                    help='start only these groups, e.g. uav2,uav3 (groups: uav<i>, recorder, '
                         + ('mission, fake_motive' if lab else 'sim') + ')')
@@ -91,7 +104,8 @@ def _options(args: argparse.Namespace, lab: bool, root: Path) -> LaunchOptions:
         speed=None if lab else args.speed, record_dir=args.record,
         only=parse_only(args.only), lab=lab, hil=bool(getattr(args, 'hil', False)),
         lab_config=getattr(args, 'lab_config', None), split_s=args.split_s,
-        authenticate=args.authenticate, keys_file=args.keys)
+        authenticate=args.authenticate, keys_file=args.keys, compose=args.compose,
+        compose_recorder=args.compose_recorder, compose_executor=args.compose_executor)
 
 
 def _kill_faults(plan: RunPlan) -> list[dict[str, Any]]:
@@ -126,7 +140,11 @@ def main(argv: list[str] | None = None, lab: bool = False) -> int:
     if args.dry_run:
         print(f'# run folder: {plan.run_dir}')
         print(f'# params: {plan.params_file}')
-        for n in plan.nodes:
+        if plan.compose != 'none':
+            print(f'# compose: {plan.compose}: ' + '; '.join(
+                f'{p.key} = {", ".join(m.fqn for m in p.members)}'
+                for p in plan.processes if p.members))
+        for n in plan.processes:
             print(' '.join(command_line(n, plan.params_file)))
         return EXIT_OK
     try:
@@ -154,7 +172,9 @@ def _run(plan: RunPlan, env: dict[str, str], args: argparse.Namespace) -> int:
                      quiet=args.quiet)
     sup.say(f'run folder {plan.run_dir}; ROS_DOMAIN_ID={env["ROS_DOMAIN_ID"]} '
             f'ROS_AUTOMATIC_DISCOVERY_RANGE={env["ROS_AUTOMATIC_DISCOVERY_RANGE"]}; '
-            + ('lockstep' if plan.lockstep else 'free running'))
+            + ('lockstep' if plan.lockstep else 'free running')
+            + f'; {len(plan.processes)} processes (--compose {plan.compose})')
+    sim_key = plan.sim_key
     t0 = time.monotonic()
     probe = None
     outcome = 'interrupted'
@@ -170,7 +190,7 @@ def _run(plan: RunPlan, env: dict[str, str], args: argparse.Namespace) -> int:
     try:
         probe = GraphProbe(graph_expectations(plan.nodes, plan.scenario.uav_ids),
                            publish_mission_start=plan.publish_mission_start)
-        for n in plan.nodes:
+        for n in plan.processes:
             sup.start(n.key, command_line(n, plan.params_file),
                       respawn=respawn_enabled(n, respawn))
         last_missing: list[str] = []
@@ -185,8 +205,9 @@ def _run(plan: RunPlan, env: dict[str, str], args: argparse.Namespace) -> int:
                 break
             ended = False
             for child, code in sup.poll():
-                if child.key == 'sim' and code == 0:
-                    sup.say('sim exited 0: end of the mission')
+                if sim_key and child.key == sim_key and code == 0:
+                    sup.say(f'{"sim" if sim_key == "sim" else sim_key + " (with the sim)"} '
+                            'exited 0: end of the mission')
                     outcome, ended = 'mission_end', True
                     continue
                 if child.respawn and child.restarts < MAX_RESTARTS:
@@ -249,7 +270,7 @@ def _run(plan: RunPlan, env: dict[str, str], args: argparse.Namespace) -> int:
                             f'{args.stall_timeout:g} s: stopping')
                     outcome = 'stalled'
                     break
-            if ('sim' not in sup.children or not plan.use_sim_time) and up_at is not None \
+            if (sim_key not in sup.children or not plan.use_sim_time) and up_at is not None \
                     and mission_s >= plan.duration_s:
                 sup.say(f'mission time {mission_s:.2f} s reached the duration: end of the '
                         'mission')
@@ -265,8 +286,12 @@ def _run(plan: RunPlan, env: dict[str, str], args: argparse.Namespace) -> int:
         if probe is not None:
             probe.close()
     wall = time.monotonic() - t0
+    times = os.times()  # the children were waited for: their CPU time is in
     ok = outcome == 'mission_end' and not failures
     summary = {'outcome': outcome, 'ok': ok, 'failures': failures, 'graph_up_s': up_at,
+               'compose': plan.compose, 'processes': len(plan.processes),
+               'cpu_s': {'nodes': times.children_user + times.children_system,
+                         'launcher': times.user + times.system},
                'wall_s': wall, 'mission_s': sim_end,
                'speed': (sim_end / (wall - (up_at or 0.0))) if wall > (up_at or 0.0) else None,
                'restarts': {c.key: c.restarts for c in sup.children.values() if c.restarts},
