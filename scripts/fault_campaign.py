@@ -89,7 +89,30 @@ def _scenario_copy(root: Path, name: str, folder: Path) -> Path:
     return out
 
 
-def run_one(name: str, out: Path, short: bool, hil: bool) -> int:
+def _shifted_lab_config(root: Path, offset: int, folder: Path) -> Path:
+    """
+    Write config/lab_hil.yaml with every loopback port shifted by ``offset`` and return it.
+
+    Also shifts, in this process, fake_motive's pose port and the Gumstix proxies' base port,
+    so that two HIL runs can share one host (--hil-port-offset).
+    """
+    from uav_tactics_tools import fault_hil, launcher
+    data = yaml.safe_load((root / 'config' / 'lab_hil.yaml').read_text(encoding='utf-8'))
+    shared = data['qball_driver']
+    for key in ('natnet_command_port', 'natnet_data_port'):
+        shared[key] = int(shared[key]) + offset
+    for uav in data['uavs']:
+        base, port = str(uav['gumstix_uri']).rsplit(':', 1)
+        uav['gumstix_uri'] = f'{base}:{int(port) + offset}'
+    launcher.HIL_POSE_PORT += offset
+    fault_hil.PROXY_BASE_PORT += offset
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / 'lab_hil.yaml'
+    path.write_text(yaml.safe_dump(data, sort_keys=False), encoding='utf-8')
+    return path
+
+
+def run_one(name: str, out: Path, short: bool, hil: bool, port_offset: int = 0) -> int:
     """Run and judge one scenario in this process; return 0 when it passes."""
     from uav_tactics_tools import runner
     root = default_root()
@@ -98,8 +121,11 @@ def run_one(name: str, out: Path, short: bool, hil: bool) -> int:
         raise SystemExit(f'fault_campaign: {run_dir} exists (runs are never overwritten)')
     scen = _scenario_copy(root, name, out / '_scenarios' / Path(name).stem)
     duration = SHORT_S.get(name) if short else None
+    lab_config = (_shifted_lab_config(root, port_offset, out / '_scenarios' / Path(name).stem)
+                  if hil and port_offset else None)
     options = LaunchOptions(scenario=str(scen), run_dir=run_dir, duration_s=duration,
-                            record_dir=run_dir / 'bag', lab=hil, hil=hil)
+                            record_dir=run_dir / 'bag', lab=hil, hil=hil,
+                            lab_config=lab_config)
     try:
         plan = prepare_fault_run(options, root)
         env = network_environment(root)
@@ -162,6 +188,9 @@ def main(argv: list[str]) -> int:
                    help='where to write the table (markdown)')
     p.add_argument('--collect', type=Path, nargs='+', default=None, metavar='DIR',
                    help='run nothing: write the table from the fault.json files under DIR...')
+    p.add_argument('--hil-port-offset', type=int, default=0, metavar='N',
+                   help='shift every loopback port of the HIL emulators by N (two HIL runs on '
+                   'one host)')
     p.add_argument('--one', action='store_true', help=argparse.SUPPRESS)
     p.add_argument('--one-hil', action='store_true', help=argparse.SUPPRESS)
     args = p.parse_args(argv)
@@ -174,7 +203,7 @@ def main(argv: list[str]) -> int:
         print(f'fault_campaign: wrote {args.table} from {len(docs)} runs')
         return 0 if docs and all(d['passed'] for d in docs) else 1
     if args.one:
-        return run_one(args.names[0], out, args.short, args.one_hil)
+        return run_one(args.names[0], out, args.short, args.one_hil, args.hil_port_offset)
     names = args.names or scenario_names(root)
     jobs = []
     for name in names:
@@ -190,7 +219,7 @@ def main(argv: list[str]) -> int:
         sub = out / ('hil' if hil else 'sim')
         cmd = [sys.executable, str(Path(__file__).resolve()), '--one', name, '--out', str(sub)]
         cmd += ['--short'] if args.short else []
-        cmd += ['--one-hil'] if hil else []
+        cmd += ['--one-hil', '--hil-port-offset', str(args.hil_port_offset)] if hil else []
         rc = subprocess.call(cmd)
         status = status or rc
         fj = sub / Path(name).stem / 'fault.json'
