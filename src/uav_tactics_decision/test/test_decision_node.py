@@ -550,3 +550,23 @@ def test_capacity_is_never_exceeded_when_uavs_arrive_together(graph, tmp_path, r
             switched.setdefault(i, k)
     assert list(switched) == [1]
     assert graph.answer(1, 0.5 * switched[1]).distance_m <= 5.0
+
+
+def test_lockstep_tick_waits_for_a_target_that_has_just_appeared(graph, tmp_path, rulebase_file):
+    # The sim publishes a target only once it has appeared. A node whose own odometry of the
+    # appearance tick comes first must wait for the target's sample of that tick (paper_lab:
+    # otherwise the UAVs rank on different data and the farther one can win the capacity rule).
+    target = (20.0, 2.0)
+    uavs = {1: (15.0, 2.0)}
+    scenario = _scenario(tmp_path, uavs, target)
+    data = yaml.safe_load(scenario.read_text())
+    data['targets'][0]['appear_s'] = 1.0
+    scenario.write_text(yaml.safe_dump(data))
+    graph.start(1, scenario, rulebase_file)
+    before = graph.tick(0.5, uavs)[1]
+    assert not before.target_known
+    assert not graph.spin_until(lambda: graph.answer(1, 1.0) is not None, timeout_s=1.0,
+                                every=lambda: graph.publish_odom('/uav1/odom', 1.0, uavs[1]))
+    after = graph.tick(1.0, uavs, {1: target})[1]
+    assert after.target_known and after.target_id == 1
+    assert abs(after.distance_m - 5.0) < 1e-9
