@@ -70,8 +70,15 @@ HEADER = (
     "fault's own expected outcome, and the scenario's criteria outside the window from the "
     "fault's start to 30 s after its recovery. Tiers: `sim-short` is the CI window "
     '(`./scripts/test`, `test/test_faults.py`), `sim-full` and `hil-full` the full runs '
-    '(`./scripts/test --full`). Regenerate: `scripts/fault_campaign.py [--short] [--hil]` '
-    '(runs and writes this file), or `scripts/fault_campaign.py --collect RUN_DIR...`.')
+    '(`./scripts/test --full`): every sim-tier fault runs in full on the sim (lockstep, '
+    'deterministic) and on the HIL emulators (`launch_lab.py --hil`: fake_motive, qball_driver '
+    'and fake_gumstix per UAV on 127.0.0.1, real time, so load sensitive; a mocap dropout is '
+    "fake_motive's `CTL untrack` / `CTL track`, judged on the odometry gap it makes), the "
+    'Gumstix link drop on the HIL emulators only. In lockstep the sim waits for a dropped-out '
+    "controller's answers from the first tick past its 0.1 s odometry timeout on, so the "
+    'failsafe tick is fixed by the stamps even when every mocap is lost. Regenerate: '
+    '`scripts/fault_campaign.py [--short] [--hil | --hil-only]` (runs and writes this file), '
+    'or `scripts/fault_campaign.py --collect RUN_DIR...`.')
 
 
 def _scenario_copy(root: Path, name: str, folder: Path) -> Path:

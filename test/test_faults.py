@@ -117,10 +117,11 @@ def test_hil_dropout_window_and_respawn_time_come_from_the_run() -> None:
     # HIL: fake_motive untracks when the launcher's mission clock reaches the start, late.
     run = _run_with_dropout(15.10, 15.50)
     o = run.odom[3]
-    keep = (o['t'] < 15.04 - 1e-9) | (o['t'] >= 15.56 - 1e-9)
+    keep = ((o['t'] < 15.04 - 1e-9) | (o['t'] >= 15.56 - 1e-9)) & (  # and a load hiccup:
+        (o['t'] < 14.80 - 1e-9) | (o['t'] >= 14.94 - 1e-9))
     run.odom[3] = {k: v[keep] for k, v in o.items()}
     lo, hi, note = faults._observed_dropout(run, [3], 15.0, 15.5, 0.1)
-    assert (lo, hi) == (pytest.approx(15.02), pytest.approx(15.56)) and 'HIL' in note
+    assert (lo, hi) == (pytest.approx(15.04), pytest.approx(15.56)) and 'HIL' in note
     assert faults._observed_dropout(run, [1], 15.0, 15.5, 0.1)[:2] == (15.0, 15.5)  # no gap
     summary = {'events': [{'event': 'kill', 't_s': 15.03, 'wall_s': 40.0},
                           {'event': 'respawn', 't_s': None, 'wall_s': 40.25}]}

@@ -311,22 +311,24 @@ def _observed_dropout(run: RunData, uids: list[int], start: float, end: float,
 
     On the HIL tier the launcher sends ``CTL untrack`` / ``CTL track`` when its mission clock
     reaches the fault's start and end, a few tens of ms late on a loaded machine, so the window is
-    taken from the odometry: from just after the last sample before the first gap longer than the
-    odometry timeout that begins near the fault's start, to the first sample after it (the latest
-    over ``uids``). Returns ``(start, end, note)``; the nominal window if no such gap is seen.
+    taken from the odometry: the gap longer than the odometry timeout that overlaps the commanded
+    window most (a loaded machine makes short gaps of its own), from one odometry period after
+    its last sample to its first sample after it (the latest over ``uids``). Returns ``(start,
+    end, note)``; the nominal window if no such gap is seen.
     """
     lo: list[float] = []
     hi: list[float] = []
     for u in uids:
         t = run.odom[u]['t']
-        if len(t) < 2:
+        if len(t) < 3:
             continue
-        gaps = np.flatnonzero((np.diff(t) > timeout_s) & (t[:-1] >= start - 1.0)
-                              & (t[:-1] <= end))
+        dt = np.diff(t)
+        overlap = np.minimum(t[1:], end) - np.maximum(t[:-1], start)
+        gaps = np.flatnonzero((dt > timeout_s) & (overlap > 0.0))
         if not len(gaps):
             continue
-        g = int(gaps[0])
-        lo.append(float(t[g]) + EPS)
+        g = int(gaps[np.argmax(overlap[gaps])])
+        lo.append(float(t[g]) + float(np.median(dt)))
         hi.append(float(t[g + 1]))
     if len(lo) != len(uids):
         return start, end, 'no odometry gap found: the nominal window'
