@@ -120,9 +120,9 @@ def test_hil_dropout_window_and_respawn_time_come_from_the_run() -> None:
     keep = ((o['t'] < 15.04 - 1e-9) | (o['t'] >= 15.56 - 1e-9)) & (  # and a load hiccup:
         (o['t'] < 14.80 - 1e-9) | (o['t'] >= 14.94 - 1e-9))
     run.odom[3] = {k: v[keep] for k, v in o.items()}
-    lo, hi, note = faults._observed_dropout(run, [3], 15.0, 15.5, 0.1)
-    assert (lo, hi) == (pytest.approx(15.04), pytest.approx(15.56)) and 'HIL' in note
-    assert faults._observed_dropout(run, [1], 15.0, 15.5, 0.1)[:2] == (15.0, 15.5)  # no gap
+    lo, hi, note = faults._observed_dropout(run, 3, 15.0, 15.5, 0.1)
+    assert (lo, hi) == (pytest.approx(15.04), pytest.approx(15.56)) and 'gap' in note
+    assert faults._observed_dropout(run, 1, 15.0, 15.5, 0.1)[:2] == (15.0, 15.5)  # no gap
     summary = {'events': [{'event': 'kill', 't_s': 15.03, 'wall_s': 40.0},
                           {'event': 'respawn', 't_s': None, 'wall_s': 40.25}]}
     kills, resp = faults._event_times(summary)

@@ -304,7 +304,7 @@ def _timeout_checks(run: RunData, uids: list[int], start: float, end: float,
     return checks, ttf, ttr
 
 
-def _observed_dropout(run: RunData, uids: list[int], start: float, end: float,
+def _observed_dropout(run: RunData, uid: int, start: float, end: float,
                       timeout_s: float) -> tuple[float, float, str]:
     """
     Return the dropout window as the odometry shows it (HIL: fake_motive untracks in real time).
@@ -313,28 +313,19 @@ def _observed_dropout(run: RunData, uids: list[int], start: float, end: float,
     reaches the fault's start and end, a few tens of ms late on a loaded machine, so the window is
     taken from the odometry: the gap longer than the odometry timeout that overlaps the commanded
     window most (a loaded machine makes short gaps of its own), from one odometry period after
-    its last sample to its first sample after it (the latest over ``uids``). Returns ``(start,
-    end, note)``; the nominal window if no such gap is seen.
+    its last sample to its first sample after it. Returns ``(start, end, note)`` of UAV ``uid``;
+    the nominal window if no such gap is seen.
     """
-    lo: list[float] = []
-    hi: list[float] = []
-    for u in uids:
-        t = run.odom[u]['t']
-        if len(t) < 3:
-            continue
-        dt = np.diff(t)
-        overlap = np.minimum(t[1:], end) - np.maximum(t[:-1], start)
-        gaps = np.flatnonzero((dt > timeout_s) & (overlap > 0.0))
-        if not len(gaps):
-            continue
-        g = int(gaps[np.argmax(overlap[gaps])])
-        lo.append(float(t[g]) + float(np.median(dt)))
-        hi.append(float(t[g + 1]))
-    if len(lo) != len(uids):
-        return start, end, 'no odometry gap found: the nominal window'
-    lo_s, hi_s = max(lo), max(hi)
-    return lo_s, hi_s, (f'HIL: odometry gap [{lo_s:.3f}, {hi_s:.3f}) s for the commanded '
-                        f'[{start:g}, {end:g}) s')
+    t = run.odom[uid]['t']
+    dt = np.diff(t)
+    overlap = np.minimum(t[1:], end) - np.maximum(t[:-1], start)
+    gaps = np.flatnonzero((dt > timeout_s) & (overlap > 0.0))
+    if len(t) < 3 or not len(gaps):
+        return start, end, f'UAV{uid}: no odometry gap found: the nominal window'
+    g = int(gaps[np.argmax(overlap[gaps])])
+    lo, hi = float(t[g]) + float(np.median(dt)), float(t[g + 1])
+    return lo, hi, (f'UAV{uid}: odometry gap [{lo:.3f}, {hi:.3f}) s for the commanded '
+                    f'[{start:g}, {end:g}) s')
 
 
 def _leader(scenario: Scenario, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -454,12 +445,25 @@ def _kind_checks(run: RunData, bag: Path, summary: dict[str, Any], timeout_s: fl
         uids = list(f.uav_ids or sc.uav_ids)
         if f.kind == 'mocap_dropout':
             start, end = f.start_s, f.start_s + f.duration_s
-            if lab:
-                start, end, note = _observed_dropout(run, uids, start, end, timeout_s)
-                checks.append(Check('hil_dropout_window', True, note))
-            c, a, b = _timeout_checks(run, uids, start, end, timeout_s, inner_dt)
-            checks += c + _follower_checks(run, uids, start, end)
-            ttf, ttr = a, b
+            if not lab:
+                c, ttf, ttr = _timeout_checks(run, uids, start, end, timeout_s, inner_dt)
+                checks += c + _follower_checks(run, uids, start, end)
+                continue
+            # HIL: each UAV judged on its own odometry gap; times from the commanded start
+            ttfs, ttrs, notes, los, his = [], [], [], [], []
+            for u in uids:
+                lo, hi, note = _observed_dropout(run, u, start, end, timeout_s)
+                notes.append(note)
+                los.append(lo)
+                his.append(hi)
+                c, a, b = _timeout_checks(run, [u], lo, hi, timeout_s, inner_dt)
+                checks += c
+                ttfs.append(None if a is None else a + lo - start)
+                ttrs.append(b)
+            checks += _follower_checks(run, uids, min(los), max(his))
+            checks.append(Check('hil_dropout_window', True, '; '.join(notes)))
+            ttf = max(ttfs) if None not in ttfs else None  # type: ignore[type-var]
+            ttr = max(ttrs) if None not in ttrs else None  # type: ignore[type-var]
         elif f.kind == 'packet_loss':
             for u in sc.uav_ids:
                 tac = run.tactics[u]
