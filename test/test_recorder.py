@@ -82,6 +82,9 @@ class Publisher:
                 msg.distance_m = float(k)
             elif topic == '/target_packets':
                 msg.seq = max(k, 0)
+            elif topic == '/diagnostics':
+                # the recorder's own diagnostics (one status named /recorder) share the topic
+                msg.header.frame_id = f'test{k}'
             pub.publish(msg)
         self.executor.spin_once(timeout_sec=0.01)
 
@@ -131,6 +134,7 @@ def test_recorder_writes_a_bag_that_reads_back_completely(tmp_path: Path) -> Non
 
         def settled() -> bool:
             now = closed_counts()
+            now.pop('/diagnostics')  # the recorder's own diagnostics arrive every second
             same, last[0] = now == last[0], now
             return same
         wait_for(settled, 60.0, 'the warm-up to settle', period_s=1.5)
@@ -151,7 +155,16 @@ def test_recorder_writes_a_bag_that_reads_back_completely(tmp_path: Path) -> Non
     meta, read, msgs = read_back(bag)
     assert meta == read | {t: 0 for t in meta if t not in read}
     for topic in pub.types:
-        assert read[topic] == before[topic] + N_MESSAGES, (topic, read)
+        if topic != '/diagnostics':
+            assert read[topic] == before[topic] + N_MESSAGES, (topic, read)
+    ours = [m.header.frame_id for m in msgs['/diagnostics'] if not m.status]
+    assert ours[-N_MESSAGES:] == [f'test{k}' for k in range(N_MESSAGES)]
+    assert ours[:-N_MESSAGES] == ['test-1'] * (len(ours) - N_MESSAGES)
+    # the recorder reports itself on /diagnostics: per-topic counts, level OK while recording
+    own = [m.status[0] for m in msgs['/diagnostics'] if m.status]
+    assert own and all(st.name == '/recorder' and st.level == 0 for st in own)
+    last_values = {kv.key: kv.value for kv in own[-1].values}
+    assert int(last_values['received//uav1/setpoint']) >= N_MESSAGES
     # every message of the burst, once, in order (the warm-up ones carry -1)
     xs = [m.point.x for m in msgs['/uav1/setpoint'] if m.point.x >= 0.0]
     assert xs == [float(k) for k in range(N_MESSAGES)]
@@ -206,7 +219,8 @@ def test_split_writer_lists_only_closed_files_and_rejects_unknown_types(tmp_path
         bagio.SplitBagWriter(tmp_path / 'x', [('/a', 'nope_msgs/msg/X', 'ODOM_QOS')], store)
     with pytest.raises(ValueError, match='unknown QoS profile'):
         bagio.SplitBagWriter(tmp_path / 'y', [('/a', 'std_msgs/msg/Empty', 'FAST_QOS')], store)
-    w = bagio.SplitBagWriter(tmp_path / 'bag', topics, store, {'k': 'v'})
+    custom = {'k': 'v', 'text': 'name: x\n  nested: "q"\n\ttab: [1, 2]\n'}
+    w = bagio.SplitBagWriter(tmp_path / 'bag', topics, store, custom)
     w.open()
     msg = store.types['geometry_msgs/msg/PointStamped']
     hdr = store.types['std_msgs/msg/Header']
@@ -230,7 +244,7 @@ def test_split_writer_lists_only_closed_files_and_rejects_unknown_types(tmp_path
     assert info['relative_file_paths'] == ['bag_0.mcap', 'bag_1.mcap']
     assert info['duration']['nanoseconds'] == 9 * 10**9
     assert [f['message_count'] for f in info['files']] == [5, 5]
-    assert info['custom_data'] == {'k': 'v'}
+    assert info['custom_data'] == custom
 
 
 def test_a_msg_file_edited_since_the_build_is_refused(tmp_path: Path) -> None:
@@ -245,3 +259,105 @@ def test_a_msg_file_edited_since_the_build_is_refused(tmp_path: Path) -> None:
     (folder / 'TacticDecision.json').write_text(json.dumps(bad))
     with pytest.raises(ValueError, match='TacticDecision.msg differs from the built type'):
         bagio.check_built_types(store, [str(tmp_path)])
+
+
+@pytest.mark.ros
+def test_a_stalled_recorder_loses_no_setpoint_of_the_deep_writer(tmp_path: Path) -> None:
+    """
+    Issue 6: a reliable KEEP_LAST(1) writer replaces what a stalled reader has not acknowledged.
+
+    The recorder is stopped (SIGSTOP: every thread, DDS's too, as a descheduled process on a
+    loaded machine) for 1 s while setpoints go out at 50 Hz with the controller's writer profile
+    (ros_common.SETPOINT_PUB_QOS): once it runs again, every setpoint must reach the bag, in order.
+    """
+    from geometry_msgs.msg import PointStamped
+    from uav_tactics_control import ros_common
+    bag = tmp_path / 'bag'
+    rec = start_recorder(tmp_path, bag, split_s=1.0)
+    pub = Publisher()
+    sp = pub.node.create_publisher(PointStamped, '/uav1/setpoint', ros_common.SETPOINT_PUB_QOS)
+    try:
+        assert ros_common.SETPOINT_PUB_QOS.depth >= 60 and ros_common.SETPOINT_QOS.depth == 1
+
+        def send(x: float) -> None:
+            msg = PointStamped()
+            msg.header.frame_id = 'world'
+            msg.point.x = x
+            sp.publish(msg)
+            pub.executor.spin_once(timeout_sec=0.02)
+        wait_for(lambda: sp.get_subscription_count() >= 1, 30.0, 'the recorder to subscribe')
+
+        def warm() -> bool:
+            send(-1.0)
+            info = yaml.safe_load((bag / 'metadata.yaml').read_text())
+            return any(t['topic_metadata']['name'] == '/uav1/setpoint' and t['message_count']
+                       for t in info['rosbag2_bagfile_information']['topics_with_message_count'])
+        wait_for(warm, 120.0, 'a first setpoint in a closed file', period_s=0.05)
+        n = 0
+        for phase in ('before', 'stopped', 'after'):
+            if phase == 'stopped':
+                os.killpg(rec.pid, signal.SIGSTOP)
+            for _ in range(50):
+                send(float(n))
+                n += 1
+            if phase == 'stopped':
+                os.killpg(rec.pid, signal.SIGCONT)
+        for _ in range(100):  # time to repair, then a clean stop that drains what is queued
+            pub.executor.spin_once(timeout_sec=0.02)
+        os.killpg(rec.pid, signal.SIGINT)
+        assert rec.wait(timeout=30) == 0, (tmp_path / 'recorder.log').read_text()
+    finally:
+        pub.close()
+        if rec.poll() is None:
+            os.killpg(rec.pid, signal.SIGCONT)
+        stop_group(rec)
+    _meta, _read, msgs = read_back(bag)
+    xs = [m.point.x for m in msgs['/uav1/setpoint'] if m.point.x >= 0.0]
+    assert xs == [float(k) for k in range(n)], f'{len(xs)} of {n} setpoints recorded'
+
+
+def test_an_aborted_bag_lists_exactly_its_closed_files(tmp_path: Path) -> None:
+    store = bagio.make_typestore()
+    topics = [('/uav1/setpoint', 'geometry_msgs/msg/PointStamped', 'SETPOINT_QOS')]
+    msg = store.types['geometry_msgs/msg/PointStamped']
+    hdr = store.types['std_msgs/msg/Header']
+    t = store.types['builtin_interfaces/msg/Time']
+    pt = store.types['geometry_msgs/msg/Point']
+
+    def raw(k: int) -> bytes:
+        return store.serialize_cdr(msg(header=hdr(stamp=t(sec=k, nanosec=0), frame_id='world'),
+                                       point=pt(x=float(k), y=0.0, z=1.0)), msg.__msgtype__)
+    # a write error in the open part: the part is discarded, the closed one stays listed
+    w = bagio.SplitBagWriter(tmp_path / 'a', topics, store)
+    w.open()
+    for k in range(6):
+        w.write('/uav1/setpoint', k * 10**9, raw(k))
+        if k == 2:
+            w.split()
+    w.abort()
+    assert w.failed and w.closed_files == ['a_0.mcap'] and w.totals() == {'/uav1/setpoint': 3}
+    with pytest.raises(RuntimeError, match='aborted after a write error'):
+        w.write('/uav1/setpoint', 0, raw(0))
+    meta, read, _ = read_back(tmp_path / 'a')
+    assert read == meta == {'/uav1/setpoint': 3}
+    assert sorted(p.name for p in (tmp_path / 'a').iterdir()) == ['a_0.mcap', 'metadata.yaml']
+    # metadata.yaml cannot be rewritten either (a full disk): the previous one stays and the
+    # closed file it does not list is removed
+    w = bagio.SplitBagWriter(tmp_path / 'b', topics, store)
+    w.open()
+    w.write('/uav1/setpoint', 0, raw(0))
+    w.split()
+    w.write('/uav1/setpoint', 10**9, raw(1))
+    real = w._write_metadata
+
+    def full_disk() -> None:
+        raise OSError(28, 'No space left on device')
+    w._write_metadata = full_disk  # type: ignore[method-assign]
+    with pytest.raises(OSError):
+        w.split()
+    assert (tmp_path / 'b' / 'b_1.mcap').exists()
+    w.abort()
+    w._write_metadata = real  # type: ignore[method-assign]
+    assert w.closed_files == ['b_0.mcap'] and not (tmp_path / 'b' / 'b_1.mcap').exists()
+    meta, read, _ = read_back(tmp_path / 'b')
+    assert read == meta == {'/uav1/setpoint': 1}

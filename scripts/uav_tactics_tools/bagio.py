@@ -4,24 +4,35 @@ Bags of uav_tactics: the typestore, the split writer, and the reader used by the
 Pure module (rosbags + numpy; no rclpy). The typestore is ROS 2 Jazzy's plus our message types
 registered from ``src/uav_tactics_msgs/msg/*.msg``. :class:`SplitBagWriter` writes a rosbag2 bag
 (MCAP storage, message definitions embedded) as a sequence of closed MCAP files: rosbags 0.11.9's
-``Writer`` writes exactly one storage file per bag, so every split is written by its own
-``Writer`` in a scratch folder, its ``.mcap`` file moved into the bag folder once closed, and the
-bag's ``metadata.yaml`` (listing only closed files) rewritten atomically. A recorder killed with
-SIGKILL thus leaves a bag that ``AnyReader`` opens, up to the last closed file.
+``Writer`` writes exactly one storage file per bag, so every split is written in a scratch folder
+by rosbags' MCAP storage writer (``McapWriter``, what ``Writer`` uses inside), its ``.mcap`` file
+moved into the bag folder once closed, and the bag's ``metadata.yaml`` (listing only closed
+files) rewritten atomically. The storage writer is used directly because ``Writer`` costs ~200 us
+per message (it scans its connection list on every write) and seconds per split on a loaded
+machine (ruamel.yaml dumps of every topic's QoS at each open and of the metadata at each close);
+the recorder takes no message meanwhile, and a stalled recorder loses samples (issue 6). For the
+same reason the per-topic block of metadata.yaml is rendered once and filled in with the counts.
+A recorder killed with SIGKILL thus leaves a bag that ``AnyReader`` opens, up to the last closed
+file. After a write error (a full disk: ENOSPC) :meth:`SplitBagWriter.abort` discards the open
+part and leaves a metadata.yaml that lists exactly the closed, readable files.
 """
 
 import dataclasses
+from io import StringIO
 import json
 import os
 from pathlib import Path
 import shutil
 from typing import Any, Iterable
 
-from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability
-from rosbags.interfaces import QosTime
-from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.interfaces import Connection, ConnectionExtRosbag2, MessageDefinition
+from rosbags.interfaces import MessageDefinitionFormat, Qos, QosDurability, QosHistory
+from rosbags.interfaces import QosLiveliness, QosReliability, QosTime
+from rosbags.rosbag2.enums import CompressionMode
 from rosbags.rosbag2.metadata import dump_qos_v9
+from rosbags.rosbag2.storage_mcap import McapWriter
 from rosbags.typesys import get_types_from_msg, get_typestore, Stores
+from ruamel.yaml import YAML
 import yaml
 
 __all__ = [
@@ -33,6 +44,7 @@ __all__ = [
 ]
 
 BAG_VERSION = 9
+_DUMPER = getattr(yaml, 'CSafeDumper', yaml.SafeDumper)
 
 _INF = QosTime(sec=9223372036, nsec=854775807)
 
@@ -112,10 +124,19 @@ def check_built_types(store: Any, prefixes: Iterable[str] | None = None) -> None
         return
 
 
+def _qos_text(qos: Qos) -> str:
+    """Return the offered QoS as an MCAP channel stores it (what rosbags' Writer writes)."""
+    stream = StringIO()
+    dumper = YAML(typ='safe')
+    dumper.default_flow_style = False
+    dumper.dump(dump_qos_v9([qos]), stream)
+    return stream.getvalue().strip()
+
+
 @dataclasses.dataclass
 class _Part:
     index: int
-    writer: Any
+    writer: Any  # rosbags' McapWriter
     scratch: Path
     connections: dict[str, Any]
     counts: dict[str, int]
@@ -149,8 +170,10 @@ class SplitBagWriter:
         self.custom_data = dict(custom_data or {})
         self._part: _Part | None = None
         self._closed: list[dict[str, Any]] = []
+        self._listed: list[dict[str, Any]] = []  # the closed files of metadata.yaml on disk
         self._totals: dict[str, int] = {t: 0 for t, _, _ in self._topics}
         self._next = 0
+        self.failed = False
         self._types = {t: m for t, m, _ in self._topics}
         self._qos = {t: q for t, _, q in self._topics}
         for t, m, q in self._topics:
@@ -158,6 +181,20 @@ class SplitBagWriter:
                 raise ValueError(f'topic {t}: unknown QoS profile {q!r}')
             if m not in typestore.fielddefs:
                 raise ValueError(f'topic {t}: type {m} is not in the typestore')
+        # the connections of every part, built once (message definitions, hashes, QoS text)
+        self._qos_texts = {q: _qos_text(QOS_PROFILES[q]) for _, _, q in self._topics}
+        self._connections: dict[str, Connection] = {}
+        for cid, (t, m, q) in enumerate(self._topics, start=1):
+            msgdef, _ = typestore.generate_msgdef(m, ros_version=2)
+            fmt = (MessageDefinitionFormat.IDL if msgdef.startswith('=' * 80 + '\nIDL: ')
+                   else MessageDefinitionFormat.MSG)
+            self._connections[t] = Connection(
+                id=cid, topic=t, msgtype=m, msgdef=MessageDefinition(fmt, msgdef),
+                digest=typestore.hash_rihs01(m), msgcount=0,
+                ext=ConnectionExtRosbag2(serialization_format='cdr',
+                                         offered_qos_profiles=[QOS_PROFILES[q]]),
+                owner=self)
+        self._topic_yaml = [self._topic_template(t, m, q) for t, m, q in self._topics]
 
     @property
     def closed_files(self) -> list[str]:
@@ -174,12 +211,16 @@ class SplitBagWriter:
         index = self._next
         self._next += 1
         scratch = self.bag_dir / f'.part_{index}'
-        writer = Writer(scratch, version=BAG_VERSION, storage_plugin=StoragePlugin.MCAP)
-        writer.open()
-        conns = {}
+        scratch.mkdir()
+        writer = McapWriter(scratch, CompressionMode.NONE)
+        types: set[str] = set()
         for t, m, q in self._topics:
-            conns[t] = writer.add_connection(t, m, typestore=self._store,
-                                             offered_qos_profiles=[QOS_PROFILES[q]])
+            conn = self._connections[t]
+            if m not in types:
+                writer.add_msgtype(conn)
+                types.add(m)
+            writer.add_connection(conn, self._qos_texts[q])
+        conns = self._connections
         self._part = _Part(index=index, writer=writer, scratch=scratch, connections=conns,
                            counts={t: 0 for t, _, _ in self._topics})
 
@@ -187,7 +228,8 @@ class SplitBagWriter:
         """Write one serialized (CDR) message of ``topic`` received at ``timestamp_ns``."""
         part = self._part
         if part is None:
-            raise RuntimeError('the bag is not open')
+            raise RuntimeError('the bag is not open' if not self.failed
+                               else 'the bag was aborted after a write error')
         part.writer.write(part.connections[topic], int(timestamp_ns), data)
         part.counts[topic] += 1
         part.start_ns = min(part.start_ns, int(timestamp_ns))
@@ -208,17 +250,15 @@ class SplitBagWriter:
             return
         if sum(part.counts.values()) == 0 and reopen:
             return
-        part.writer.close()
         name = f'{self.bag_dir.name}_{part.index}.mcap'
+        part.writer.close(BAG_VERSION, self._part_metadata(part, name))
         os.replace(part.scratch / f'{part.scratch.name}.mcap', self.bag_dir / name)
         shutil.rmtree(part.scratch, ignore_errors=True)
         count = sum(part.counts.values())
         if count:
             self._closed.append({'path': name, 'start_ns': part.start_ns,
                                  'duration_ns': max(0, part.end_ns - part.start_ns),
-                                 'count': count})
-            for t, c in part.counts.items():
-                self._totals[t] += c
+                                 'count': count, 'counts': dict(part.counts)})
         else:
             (self.bag_dir / name).unlink()
         self._part = None
@@ -230,37 +270,104 @@ class SplitBagWriter:
         """Close the last part and write the final metadata.yaml."""
         self.split(reopen=False)
 
+    def abort(self) -> None:
+        """
+        Give up after a write error (e.g. ENOSPC): keep only what is closed and listed.
+
+        The open part is discarded (its file descriptor closed, so that its space is freed even
+        on a tmpfs, and its scratch folder removed); then metadata.yaml is rewritten with every
+        closed file. When even that fails, the metadata.yaml on disk (the one of the previous
+        split) stays, and the closed files it does not list are removed, so the bag always lists
+        exactly its readable files. Never raises; further writes are refused.
+        """
+        self.failed = True
+        part, self._part = self._part, None
+        if part is not None:
+            try:
+                part.writer.abort()
+            except Exception:  # noqa: BLE001 (a flush of a full disk; the descriptor is closed)
+                pass
+        for scratch in self.bag_dir.glob('.part_*'):
+            shutil.rmtree(scratch, ignore_errors=True)
+        (self.bag_dir / 'metadata.yaml.tmp').unlink(missing_ok=True)
+        try:
+            self._write_metadata()
+        except OSError:
+            (self.bag_dir / 'metadata.yaml.tmp').unlink(missing_ok=True)
+            listed = {f['path'] for f in self._listed}
+            for f in self._closed:
+                if f['path'] not in listed:
+                    (self.bag_dir / f['path']).unlink(missing_ok=True)
+            self._closed = list(self._listed)
+            self._recount()
+
+    def _recount(self) -> None:
+        self._totals = {t: 0 for t, _, _ in self._topics}
+        for f in self._closed:
+            for t, c in f['counts'].items():
+                self._totals[t] += c
+
+    def _topic_template(self, topic: str, msgtype: str, qos: str) -> tuple[str, str]:
+        """Return the metadata.yaml lines of one topic, split where its message count goes."""
+        mark = -918273645
+        entry = [{'topic_metadata': {
+            'name': topic, 'type': msgtype, 'serialization_format': 'cdr',
+            'offered_qos_profiles': dump_qos_v9([QOS_PROFILES[qos]]),
+            'type_description_hash': self._connections[topic].digest},
+            'message_count': mark}]
+        text = yaml.dump(entry, Dumper=_DUMPER, sort_keys=False, default_flow_style=False)
+        text = ''.join('  ' + line for line in text.splitlines(keepends=True))
+        pre, post = text.split(str(mark))
+        return pre, post
+
+    def _render(self, info: dict[str, Any], totals: dict[str, int], indent: str) -> str:
+        """Return ``info`` as YAML, with the per-topic block filled in from the templates."""
+        head = yaml.dump(info, Dumper=_DUMPER, sort_keys=False, default_flow_style=False)
+        topics = ''.join(pre + str(totals[t]) + post
+                         for (pre, post), (t, _, _) in zip(self._topic_yaml, self._topics))
+        return (head + 'topics_with_message_count:\n' + topics).replace('\n', '\n' + indent) \
+            .rstrip() + '\n'
+
+    def _part_metadata(self, part: _Part, name: str) -> str:
+        """Return the rosbag2 metadata of one part alone (stored inside its MCAP file)."""
+        count = sum(part.counts.values())
+        entry = {'path': name, 'start_ns': part.start_ns if count else 0,
+                 'duration_ns': max(0, part.end_ns - part.start_ns), 'count': count,
+                 'counts': part.counts}
+        return self._render(self._info([entry]), part.counts, '').strip()
+
     def _write_metadata(self) -> None:
-        start = min((f['start_ns'] for f in self._closed), default=0)
-        end = max((f['start_ns'] + f['duration_ns'] for f in self._closed), default=0)
-        total = sum(f['count'] for f in self._closed)
-        info = {
+        self._recount()
+        # libyaml's dumper when there is one, and the topics from their templates: the
+        # pure-Python dump of a swarm's 45 topics takes seconds on a loaded machine, and the
+        # recorder takes no messages meanwhile
+        text = 'rosbag2_bagfile_information:\n  ' + self._render(
+            self._info(self._closed), self._totals, '  ')
+        tmp = self.bag_dir / 'metadata.yaml.tmp'
+        tmp.write_text(text, encoding='utf-8')
+        os.replace(tmp, self.bag_dir / 'metadata.yaml')
+        self._listed = list(self._closed)
+
+    def _info(self, closed: list[dict[str, Any]]) -> dict[str, Any]:
+        start = min((f['start_ns'] for f in closed), default=0)
+        end = max((f['start_ns'] + f['duration_ns'] for f in closed), default=0)
+        total = sum(f['count'] for f in closed)
+        return {
             'version': BAG_VERSION,
             'storage_identifier': 'mcap',
-            'relative_file_paths': [f['path'] for f in self._closed],
+            'relative_file_paths': [f['path'] for f in closed],
             'duration': {'nanoseconds': max(0, end - start)},
             'starting_time': {'nanoseconds_since_epoch': start},
             'message_count': total,
-            'topics_with_message_count': [
-                {'topic_metadata': {
-                    'name': t, 'type': m, 'serialization_format': 'cdr',
-                    'offered_qos_profiles': dump_qos_v9([QOS_PROFILES[q]]),
-                    'type_description_hash': self._store.hash_rihs01(m)},
-                 'message_count': self._totals[t]}
-                for t, m, q in self._topics],
             'compression_format': '',
             'compression_mode': '',
             'files': [{'path': f['path'],
                        'starting_time': {'nanoseconds_since_epoch': f['start_ns']},
                        'duration': {'nanoseconds': f['duration_ns']},
-                       'message_count': f['count']} for f in self._closed],
+                       'message_count': f['count']} for f in closed],
             'custom_data': self.custom_data or None,
             'ros_distro': 'jazzy',
         }
-        text = yaml.safe_dump({'rosbag2_bagfile_information': info}, sort_keys=False)
-        tmp = self.bag_dir / 'metadata.yaml.tmp'
-        tmp.write_text(text, encoding='utf-8')
-        os.replace(tmp, self.bag_dir / 'metadata.yaml')
 
 
 def bag_custom_data(bag_dir: Path) -> dict[str, str]:

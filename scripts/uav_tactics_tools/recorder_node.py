@@ -3,17 +3,27 @@ The recorder node: every topic of CONTRACT.md, as it came off the wire, into a s
 
 ROS glue (rclpy). Subscriptions are raw (``raw=True``: the callback gets the CDR bytes) with the
 reliability and durability of the publishers' profile (uav_tactics_control.ros_common) and a
-deeper history, so nothing is reinterpreted and a slow write does not drop a burst. The log time
-of a message is the recorder's ROS clock (sim time in simulation). The bag is closed and listed
-every ``split_s`` seconds of wall time (:class:`uav_tactics_tools.bagio.SplitBagWriter`).
+deeper history, so nothing is reinterpreted and a slow write does not drop a burst. Each callback
+drains its subscription's queue with direct takes (no executor round per message: under load the
+executor's per-message overhead made the recorder fall behind and its queues overflow). The log
+time of a message is the recorder's ROS clock (sim time in simulation). The bag is closed and
+listed every ``split_s`` seconds of wall time (:class:`uav_tactics_tools.bagio.SplitBagWriter`).
+
+A write error (a full disk: ENOSPC, or any OSError) stops the recording, never the node: one
+error names the bag and the cause, the open part is discarded, metadata.yaml lists the closed
+files, the subscriptions are dropped and the node stays up (the launcher treats an exiting node
+as a failure of the run), reporting the stop on /diagnostics (level ERROR) every second.
 """
 
+import errno
 import importlib
+import os
 from pathlib import Path
 import struct
 import time
-from typing import Any
+from typing import Any, Callable
 
+from diagnostic_msgs.msg import DiagnosticStatus
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -26,11 +36,22 @@ from uav_tactics_tools.topics import contract_topics
 __all__ = ['RecorderNode']
 
 RECORDER_DEPTH = 200
+# At most this many queued messages are taken per callback (the split and diagnostics timers
+# still get their turn).
+DRAIN_MAX = 500
+SLOW_SPLIT_S = 1.0
 
 
 def _message_class(msgtype: str) -> Any:
     pkg, kind, name = msgtype.split('/')
     return getattr(importlib.import_module(f'{pkg}.{kind}'), name)
+
+
+def describe_os_error(exc: OSError) -> str:
+    """Return ``No space left on device (ENOSPC)`` for an OSError, or its text."""
+    if exc.errno is not None:
+        return f'{os.strerror(exc.errno)} ({errno.errorcode.get(exc.errno, exc.errno)})'
+    return str(exc) or type(exc).__name__
 
 
 def _recorder_qos(name: str) -> QoSProfile:
@@ -72,44 +93,117 @@ class RecorderNode(Node):
         specs = [(t.name, t.msgtype, t.qos) for t in topics]
         store = make_typestore()
         check_built_types(store)
+        self._bag_dir = str(bag_dir)
         self._writer = SplitBagWriter(Path(bag_dir), specs, store, custom)
         self._writer.open()
-        self._count = 0
+        self._received = {t.name: 0 for t in topics}
+        self.stop_cause = ''  # set once, when a write error stopped the recording
         # The log time is the recorder's ROS clock: with sim time, the newest /clock (parsed from
         # its CDR bytes, cheaper than rclpy's Time objects at thousands of messages per second);
         # otherwise the system clock.
         self._sim_time = bool(self.get_parameter('use_sim_time').value)
         self._clock_ns = 0
-        self._subs = []
+        self._subs: dict[str, Any] = {}
         for t in topics:
-            self._subs.append(self.create_subscription(
-                _message_class(t.msgtype), t.name, self._callback(t.name),
-                _recorder_qos(t.qos), raw=True))
-        self._split_timer = self.create_timer(
-            float(split_s), self._on_split, clock=Clock(clock_type=ClockType.STEADY_TIME))
+            msg_type = _message_class(t.msgtype)
+            self._subs[t.name] = self.create_subscription(
+                msg_type, t.name, self._callback(t.name, msg_type), _recorder_qos(t.qos),
+                raw=True)
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._split_timer = self.create_timer(float(split_s), self._on_split, clock=steady)
+        self._diag = ros_common.DiagnosticCounters(self)
+        self._diag_timer = self.create_timer(1.0, self._on_diagnostics, clock=steady)
         self.get_logger().info(f'recording {len(topics)} topics into {bag_dir} '
                                f'(split every {split_s:g} s)')
 
-    def _callback(self, topic: str) -> Any:
+    def _callback(self, topic: str, msg_type: Any) -> Callable[[bytes], None]:
         write = self._writer.write
-        if topic == '/clock' and self._sim_time:
-            def on_clock(raw: bytes) -> None:
+        received = self._received
+        sim_clock = topic == '/clock' and self._sim_time
+
+        def record(raw: bytes) -> None:
+            if sim_clock:
                 sec, nsec = struct.unpack_from('<iI' if raw[1] == 1 else '>iI', raw, 4)
                 self._clock_ns = max(self._clock_ns, sec * 1_000_000_000 + nsec)
-                write(topic, self._clock_ns, raw)
-                self._count += 1
-            return on_clock
+            write(topic, self._clock_ns if self._sim_time else time.time_ns(), raw)
+            received[topic] += 1
 
         def on_message(raw: bytes) -> None:
-            write(topic, self._clock_ns if self._sim_time else time.time_ns(), raw)
-            self._count += 1
+            if self.stop_cause:
+                return
+            try:
+                record(raw)
+                handle = self._subs[topic].handle
+                for _ in range(DRAIN_MAX):
+                    with handle:
+                        taken = handle.take_message(msg_type, True)
+                    if taken is None:
+                        break
+                    record(taken[0])
+            except OSError as exc:
+                self._stop(exc)
         return on_message
 
     def _on_split(self) -> None:
-        self._writer.split()
+        if self.stop_cause:
+            return
+        t0 = time.monotonic()
+        try:
+            self._writer.split()
+        except OSError as exc:
+            self._stop(exc)
+            return
+        took_s = time.monotonic() - t0
+        self._diag.set_value('last_split_s', f'{took_s:.3f}')
+        if took_s > SLOW_SPLIT_S:
+            self.get_logger().warning(f'closing a bag file took {took_s:.2f} s (no message '
+                                      'taken meanwhile)', throttle_duration_sec=30.0)
+
+    def stop_splitting(self) -> None:
+        """Stop the split timer (on the way out: the last file is closed by :meth:`close`)."""
+        self._split_timer.cancel()
+
+    def _stop(self, exc: OSError) -> None:
+        """Stop recording after a write error; keep the closed files; keep the node up."""
+        self._writer.abort()
+        self.stop_cause = describe_os_error(exc)
+        self._diag.count('write_errors')
+        files = self._writer.closed_files
+        self.get_logger().error(
+            f'recording stopped: bag {self._bag_dir}: {self.stop_cause} ({exc}); the bag keeps '
+            f'{len(files)} closed files ({sum(self._writer.totals().values())} messages), listed '
+            'in its metadata.yaml; the rest of the run is not recorded')
+        self._on_diagnostics()
+
+    def _on_diagnostics(self) -> None:
+        if self.stop_cause and self._subs:
+            # outside a subscription's own callback: drop every subscription (no more acks owed)
+            for sub in self._subs.values():
+                self.destroy_subscription(sub)
+            self._subs.clear()
+        self._diag.set_value('bag_dir', self._bag_dir)
+        self._diag.set_value('closed_files', len(self._writer.closed_files))
+        self._diag.set_value('recorded_closed', sum(self._writer.totals().values()))
+        for topic, n in self._received.items():
+            self._diag.set_value(f'received/{topic}', n)
+        if self.stop_cause:
+            self._diag.set_value('stopped', self.stop_cause)
+            self._diag.publish(DiagnosticStatus.ERROR, f'recording stopped: {self.stop_cause}')
+        else:
+            self._diag.publish(DiagnosticStatus.OK, 'recording')
+
+    def received(self) -> int:
+        """Return how many messages arrived so far (each one written, unless stopped)."""
+        return sum(self._received.values())
 
     def close(self) -> None:
         """Close the last bag file and write the final metadata.yaml."""
-        self._writer.close()
-        self.get_logger().info(f'bag closed: {self._count} messages in '
-                               f'{len(self._writer.closed_files)} files')
+        if not self.stop_cause:
+            try:
+                self._writer.close()
+            except OSError as exc:
+                self._stop(exc)
+        self.get_logger().info(f'bag closed: {sum(self._writer.totals().values())} messages in '
+                               f'{len(self._writer.closed_files)} files'
+                               + (f' (recording stopped: {self.stop_cause})'
+                                  if self.stop_cause else ''))

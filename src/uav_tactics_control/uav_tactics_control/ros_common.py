@@ -21,7 +21,9 @@ __all__ = [
     'EMERGENCY_STOP_QOS',
     'MISSION_START_QOS',
     'ODOM_QOS',
+    'SETPOINT_PUB_QOS',
     'SETPOINT_QOS',
+    'SETPOINT_WRITER_DEPTH',
     'TACTIC_QOS',
     'TARGET_PACKETS_QOS',
     'odom_topic',
@@ -35,9 +37,22 @@ __all__ = [
 ODOM_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT,
                       durability=DurabilityPolicy.VOLATILE, history=HistoryPolicy.KEEP_LAST)
 # Every setpoint counts (the lockstep sim waits for it), only the newest matters (reliable, depth
-# 1).
+# 1). The readers (sim, qball_driver) use this profile.
 SETPOINT_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                           durability=DurabilityPolicy.VOLATILE, history=HistoryPolicy.KEEP_LAST)
+# The controller's setpoint WRITER: the same profile with a deeper history (issue 6). A reliable
+# KEEP_LAST(1) writer replaces a sample that a reader has not acknowledged yet, so a reader that
+# is descheduled for a moment (the recorder on a loaded machine) never gets it: a swarm10 run kept
+# 56% of its setpoints in the bag; with the recorder stopped (SIGSTOP) for 2 s, a depth-1 writer
+# lost 58 of 262 setpoints, a depth-100 writer none. History depth is not part of QoS matching,
+# so every reader stays compatible and keeps its own depth 1 (it still gets only the newest); a
+# lagging reader can now repair the last SETPOINT_WRITER_DEPTH samples (2 s at 50 Hz). Volatile,
+# so a late joiner still gets nothing old. The latched topics (tactic, controller_state) keep
+# depth 1: a deeper transient-local writer would replay old samples to every late joiner.
+SETPOINT_WRITER_DEPTH = 100
+SETPOINT_PUB_QOS = QoSProfile(depth=SETPOINT_WRITER_DEPTH, reliability=ReliabilityPolicy.RELIABLE,
+                              durability=DurabilityPolicy.VOLATILE,
+                              history=HistoryPolicy.KEEP_LAST)
 # A late joiner (restarted controller or decision node, recorder) must get the last decision at
 # once.
 TACTIC_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
