@@ -18,3 +18,5 @@
     stale_setpoint_s: 0.5          # free running: older setpoints are rejected [s, sim time]
     end_linger_s: 0.2              # stay up after the mission, re-sending the last tick once [s, wall]
     start_ack_timeout_s: 1.0       # wait for /mission/start to be acknowledged [s, wall]
+    dropout_answer_after_s: 0.1    # lockstep: the controllers' odom_timeout_s; a dropped-out UAV is waited for past it [s]
+    dropout_answer_wait_s: 5.0     # lockstep: longest wait for a dropped-out controller's answer [s, wall]
