@@ -195,6 +195,9 @@ def main(argv: list[str]) -> int:
                    help='where to write the table (markdown)')
     p.add_argument('--collect', type=Path, nargs='+', default=None, metavar='DIR',
                    help='run nothing: write the table from the fault.json files under DIR...')
+    p.add_argument('--notes', type=Path, default=None, metavar='FILE',
+                   help='with --collect: markdown appended to the table (how and under what load '
+                   'the runs were measured)')
     p.add_argument('--hil-port-offset', type=int, default=0, metavar='N',
                    help='shift every loopback port of the HIL emulators by N (two HIL runs on '
                    'one host)')
@@ -206,7 +209,10 @@ def main(argv: list[str]) -> int:
         found = sorted(f for d in args.collect for f in Path(d).glob('**/fault.json'))
         docs = [load_outcome(f) for f in found]
         docs.sort(key=lambda d: (d['scenario'], d['tier']))
-        write_table(docs, args.table, header=HEADER)
+        text = write_table(docs, args.table, header=HEADER)
+        if args.notes is not None:
+            notes = args.notes.read_text(encoding='utf-8').strip()
+            args.table.write_text(f'{text}\n## Measurements\n\n{notes}\n', encoding='utf-8')
         print(f'fault_campaign: wrote {args.table} from {len(docs)} runs')
         return 0 if docs and all(d['passed'] for d in docs) else 1
     if args.one:
