@@ -241,12 +241,15 @@ def evaluate_targets(results: list[dict[str, Any]],
     T1 paper lockstep: 240 s of mission in <= 60 s of wall time (speed >= 4; a shorter mission
     is judged by its speed). T2 N = 3: latency p99 <= one inner-loop period + 2 ms. T3 N = 10
     free running: no tick skipped behind real time, zero missed MPC ticks, inner-loop lateness
-    p99 below half a period. A case without the numbers is judged failed (value None).
+    p99 below half a period. A case without the numbers, or whose mission did not end normally
+    within its time limit, is judged failed (value None).
     """
     period_ms = 1000.0 / inner_rate_hz
     rows = []
 
     def add(tid: str, r: dict[str, Any], what: str, value: Any, op: str, bound: float) -> None:
+        if r.get('status') != 'done' or r.get('outcome') != 'mission_end':
+            value = None  # a failed or stopped run proves nothing (its counters stay 0)
         ok = value is not None and not (isinstance(value, float) and math.isnan(value))
         if ok:
             ok = {'<=': value <= bound, '>=': value >= bound, '<': value < bound,
@@ -480,7 +483,8 @@ def run_graph(case: Case, work: Path, args: argparse.Namespace) -> dict[str, Any
     run_dir = work / case.label.replace('[', '_').replace(']', '').replace('=', '-')
     timing_dir = run_dir / 'timing'
     cmd = [str(ROOT / 'scripts' / 'launch_sim.py'), '--scenario', 'paper_sim', '--duration',
-           f'{case.duration_s:g}', '--run-dir', str(run_dir), '--quiet']
+           f'{case.duration_s:g}', '--run-dir', str(run_dir), '--quiet', '--startup-timeout',
+           f'{args.startup_timeout:g}']
     if case.uavs != 3:
         cmd += ['--uavs', str(case.uavs)]
     if case.speed is not None:
@@ -489,7 +493,8 @@ def run_graph(case: Case, work: Path, args: argparse.Namespace) -> dict[str, Any
         cmd += ['--compose', case.compose]
     env = dict(os.environ, UAV_TACTICS_TIMING_DIR=str(timing_dir), PYTHONUNBUFFERED='1')
     run_dir.mkdir(parents=True, exist_ok=True)
-    out = _measure(_env_cmd(cmd), env, run_dir / 'launcher.out', _timeout_s(case, args.min_speed),
+    limit = _timeout_s(case, args.min_speed) + max(args.startup_timeout - 60.0, 0.0)
+    out = _measure(_env_cmd(cmd), env, run_dir / 'launcher.out', limit,
                    up=('graph up after',),
                    end=('sim exited 0', 'reached the duration', ': end of the mission'))
     logs = ''.join(Path(p).read_text(encoding='utf-8', errors='replace')
@@ -846,6 +851,7 @@ def bench(args: argparse.Namespace) -> int:
         'options': {'quick': args.quick, 'scale': args.scale, 'compose_modes': modes,
                     'launcher_compose_modes': available, 'warmup_s': args.warmup_s,
                     'budget_s': args.budget_s, 'min_speed': args.min_speed,
+                    'startup_timeout_s': args.startup_timeout,
                     'cases': [c.label for c in cases]},
         'definitions': {
             'speed': "sim s / wall s from the sim's end-of-mission line (mission start to end)",
@@ -944,6 +950,9 @@ def main(argv: list[str] | None = None) -> int:
                    help='skip the remaining cases once this much wall time is used [s]')
     p.add_argument('--min-speed', type=float, default=0.2,
                    help='a case is stopped when slower than this (wall-time limit) [x]')
+    p.add_argument('--startup-timeout', type=float, default=120.0,
+                   help="the launcher's --startup-timeout (a loaded machine starts 41 "
+                        'processes slowly) [s]')
     p.add_argument('--out', default=str(ROOT / 'bench' / 'results' / 'graph.json'))
     p.add_argument('--work-dir', type=Path, default=None,
                    help='keep the run folders here (default: a temporary folder, removed)')

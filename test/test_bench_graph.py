@@ -68,7 +68,8 @@ def test_pool_timing_drops_the_warm_up_and_sums_counters() -> None:
 
 def _case(name: str, uavs: int, speed_arg: float | None, **fields: object) -> dict:
     return {'name': name, 'label': name, 'kind': 'graph', 'uavs': uavs,
-            'speed_arg': speed_arg, 'status': 'done', 'load_before': [1.0], 'load_after': [2.0],
+            'speed_arg': speed_arg, 'status': 'done', 'outcome': 'mission_end',
+            'load_before': [1.0], 'load_after': [2.0],
             **fields}
 
 
@@ -93,6 +94,9 @@ def test_targets_pass_and_fail() -> None:
     assert [r['pass'] for r in rows] == [False] * 6
     assert rows[-1]['value'] is None  # no timing: judged failed, not skipped
     assert graph.evaluate_targets([{**bad[0], 'status': 'skipped'}]) == []
+    not_up = _case('n10-free', 10, 1.0, outcome='startup_timeout', sim={'skipped_ticks': 0},
+                   timing={'mpc_missed': 0, 'lateness_ms': {'p99': 1.0}})
+    assert [r['pass'] for r in graph.evaluate_targets([not_up])] == [False] * 3
 
 
 def test_markdown_table_and_nan_free_json() -> None:
