@@ -6,7 +6,10 @@ call :func:`prepare_run`, which validates every configuration (scenario, paramet
 file, executables) before anything starts, writes ``<run>/scenario.yaml`` (the scenario as
 resolved by ``--uavs`` and ``--duration``) and ``<run>/params.yaml`` (every resolved per-node
 parameter), and returns the :class:`NodeSpec` list whose :func:`command_line` is exactly what
-launch_ros would build (docs/helpers/GRAPH.md "Command lines").
+launch_ros would build (docs/helpers/GRAPH.md "Command lines"). With ``--compose uav`` or
+``--compose all`` (:func:`compose_processes`) several nodes share one process
+(``compose_host.py``, one executor); ``RunPlan.processes`` is what the supervisor starts, and
+every node keeps its own section of params.yaml and its own ``--ros-args``.
 """
 
 import dataclasses
