@@ -523,8 +523,12 @@ def _kind_checks(run: RunData, bag: Path, summary: dict[str, Any], timeout_s: fl
             ticks = int(f.value('ticks', 3))
             for u in uids:
                 st = run.states[u]
-                bad = st['solver_ok'] < 0.5
-                n_bad = int(np.count_nonzero(bad))
+                # Failed solves: solver_ok false outside a stale-odometry failsafe (no solve is
+                # attempted there: a loaded HIL run has some), once per MPC tick (the extra
+                # states published at once on a change of mode share their MPC tick).
+                bad = (st['solver_ok'] < 0.5) & ~((st['mode'] == MODE_FAILSAFE)
+                                                  & (st['reason'] == REASON_ODOM_STALE))
+                n_bad = len(np.unique(np.round(st['t'][bad] / sc.timing.mpc_dt_s)))
                 checks.append(Check(f'uav{u}.forced_failures', n_bad == ticks,
                                     f'{n_bad} MPC ticks with solver_ok false (forced: {ticks})'))
                 t_first = _first(st['t'], bad)
