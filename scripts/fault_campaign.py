@@ -10,7 +10,7 @@ table of every judged run is written to ``--table`` (default docs/fault_campaign
 runs the CI window of each scenario (SHORT_S below) and skips its ``full_only`` criteria. HIL
 scenarios (a ``gumstix_drop`` fault) run on launch_lab.py --hil; ``--hil`` runs the sim-tier
 scenarios on the HIL emulators too, ``--hil-only`` on the HIL emulators only (HIL_TIER lists the
-sim-tier faults that the full tier also runs there). Exits 0 only when every run passes.
+HIL-tier scenarios, all in the lab geometry). Exits 0 only when every run passes.
 """
 
 import argparse
@@ -43,22 +43,16 @@ SHORT_S = {
     'fault_fleeing_target': 45.0,
 }
 
-# The sim-tier faults that also run on the HIL emulators in the full tier (launch_lab.py --hil,
-# real time): a mocap dropout becomes fake_motive ``CTL untrack`` / ``CTL track`` of the UAVs'
-# rigid bodies (uav_tactics_tools.faults), a kill is the launcher's SIGKILL and respawn, the
-# solver failure and the receive-path packet fault are node parameters, and a fleeing target is
-# fake_motive's moving target body. Every one of them, since each has a real-time counterpart.
+# The HIL tier (full runs only, launch_lab.py --hil, real time): the Gumstix link drop and the
+# fault_hil_* scenarios, faults in the lab geometry of paper_lab (the lab drivers clamp every
+# setpoint to the 5 m x 3 m lab arena, so the sim-tier scenarios, tens of metres long, cannot
+# fly there). A mocap dropout becomes fake_motive ``CTL untrack`` / ``CTL track`` of the UAVs'
+# rigid bodies (uav_tactics_tools.faults), a kill is the launcher's SIGKILL and respawn.
 HIL_TIER = (
-    'fault_fleeing_target',
-    'fault_kill_controller',
-    'fault_kill_decision',
-    'fault_mocap_all_2s',
-    'fault_mocap_encirclement_0p5s',
-    'fault_mocap_encirclement_3s',
-    'fault_mocap_formation_0p5s',
-    'fault_mocap_formation_3s',
-    'fault_packets_loss_delay',
-    'fault_solver_failure',
+    'fault_gumstix_drop',
+    'fault_hil_kill_controller',
+    'fault_hil_mocap_all_2s',
+    'fault_hil_mocap_encirclement_0p5s',
 )
 
 HEADER = (

@@ -5,10 +5,10 @@ CI tier: a short window (SHORT_S of scripts/fault_campaign.py, 30-60 s of sim ti
 sim-tier fault scenario, one after the other, each judged from its bag by
 uav_tactics_tools.faults.analyse (valid setpoints, 0.6 m separation, failsafe timing from
 ControllerState, the fault's own expected outcome, criteria outside the fault window). The full
-tier (./scripts/test --full) runs every scenario in full: the sim-tier ones on the sim and (those
-of fault_campaign.HIL_TIER) on the HIL emulators in real time (launch_lab.py --hil: mocap
-dropouts as fake_motive untrack/track, kills, solver failure, packet faults, a fleeing target),
-and the Gumstix link drop on the HIL emulators only.
+tier (./scripts/test --full) runs every scenario in full: the sim-tier ones on the sim, the HIL
+tier (fault_campaign.HIL_TIER: the Gumstix link drop and the fault_hil_* scenarios, faults in the
+lab geometry: mocap dropouts as fake_motive untrack/track, a controller kill) on the HIL
+emulators in real time (launch_lab.py --hil).
 Pure tests of the judgement and the run glue come first (no DDS).
 """
 
@@ -47,7 +47,11 @@ def test_every_fault_of_issue_7_has_a_scenario() -> None:
         assert any(c.criterion_id == 'SEP' for c in sc.criteria), name
         assert name in fault_campaign.SHORT_S or faults.is_hil(SCENARIOS / f'{name}.yaml'), name
         assert 30.0 <= fault_campaign.SHORT_S.get(name, 30.0) <= 60.0
-    assert set(fault_campaign.HIL_TIER) <= set(SIM_TIER)
+    hil = [n for n in faults.scenario_names(ROOT) if faults.is_hil(SCENARIOS / f'{n}.yaml')]
+    assert sorted(fault_campaign.HIL_TIER) == hil
+    for name in hil:  # the lab arena: the lab drivers clamp every setpoint to it
+        sc = load_scenario(SCENARIOS / f'{name}.yaml')
+        assert sc.arena.x_m == (-2.5, 2.5) and sc.arena.y_m == (-1.5, 1.5), name
     durations = sorted({f.duration_s for _, f in kinds['mocap_dropout'] if len(f.uav_ids) == 1})
     assert durations == [0.5, 3.0]
     assert any(not f.uav_ids and f.duration_s == 2.0 for _, f in kinds['mocap_dropout'])
@@ -191,17 +195,11 @@ def test_fault_short_window_on_the_sim(tmp_path: Path, name: str) -> None:
 @pytest.mark.ros
 @pytest.mark.parametrize('name', faults.scenario_names(ROOT))
 def test_fault_full_run(tmp_path: Path, name: str) -> None:
-    # sim-tier scenarios on the sim, gumstix_drop on the HIL emulators (launch_lab.py --hil)
-    _campaign(tmp_path, name, timeout_s=1800.0)
-
-
-@pytest.mark.full
-@pytest.mark.ros
-@pytest.mark.parametrize('name', fault_campaign.HIL_TIER)
-def test_fault_full_run_on_the_hil_emulators(tmp_path: Path, name: str) -> None:
-    # real time: fake_motive, qball_driver and fake_gumstix per UAV on 127.0.0.1
-    doc = _campaign(tmp_path, name, '--hil-only', timeout_s=1800.0)
-    assert doc['tier'] == 'hil-full'
-    if 'mocap' in name:
-        assert any(c['name'] == 'hil_dropout_window' for c in doc['checks'])
-        assert doc['time_to_failsafe_s'] is not None
+    # sim-tier scenarios on the sim, the HIL tier (fault_campaign.HIL_TIER) on the HIL emulators
+    # (launch_lab.py --hil, real time: fake_motive, qball_driver and fake_gumstix per UAV)
+    doc = _campaign(tmp_path, name, timeout_s=1800.0)
+    if name in fault_campaign.HIL_TIER:
+        assert doc['tier'] == 'hil-full'
+        if 'mocap' in name:
+            assert any(c['name'] == 'hil_dropout_window' for c in doc['checks'])
+            assert doc['time_to_failsafe_s'] is not None

@@ -751,5 +751,11 @@ def scenario_names(root: Path) -> list[str]:
 
 
 def is_hil(path: Path) -> bool:
-    """Return True for a HIL-tier scenario (a ``gumstix_drop`` fault: the sim has no Gumstix)."""
-    return any(f.kind == 'gumstix_drop' for f in load_scenario(path).faults)
+    """
+    Return True for a HIL-tier scenario, run on the HIL emulators only.
+
+    A ``gumstix_drop`` fault (the sim has no Gumstix), or a ``fault_hil_*`` scenario: a fault in
+    the lab geometry, since the lab drivers clamp every setpoint to the lab arena.
+    """
+    return Path(path).stem.startswith('fault_hil_') or any(
+        f.kind == 'gumstix_drop' for f in load_scenario(path).faults)
