@@ -21,7 +21,8 @@ os.environ.setdefault('UAV_TACTICS_ROOT', str(ROOT))
 _GRAPH_TEST_FILES = ('test_faults.py', 'test_missions.py', 'test_launcher.py', 'test_recorder.py',
                      'test_driver_e2e.py', 'test_mpc_node.py', 'test_decision_node.py',
                      'test_decision_auth.py', 'test_sim_node.py', 'test_bad_input_nodes.py',
-                     'test_natnet_client.py', 'test_fakes.py', 'test_gumstix.py')
+                     'test_natnet_client.py', 'test_fakes.py', 'test_gumstix.py',
+                     'test_durability.py', 'test_compose.py')
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
