@@ -83,12 +83,21 @@ def test_dry_run_prints_the_composed_command_lines(tmp_path: Path) -> None:
                 '--compose-executor', 'single'], 120.0)
     assert res.returncode == 0, res.stdout
     lines = [ln for ln in res.stdout.splitlines() if not ln.startswith('#')]
-    assert len(lines) == 2, res.stdout  # the graph, the recorder on its own
+    assert len(lines) == 1, res.stdout  # the graph, the recorder in it (the default)
     host = lines[0].split()
     assert host[:4] == [sys.executable, str(HOST), '--executor', 'single']
-    assert [host[i + 1] for i, a in enumerate(host) if a == '--node'] == [
-        'sim', 'mpc_controller', 'tactic_decision', 'mpc_controller', 'tactic_decision',
-        'mpc_controller', 'tactic_decision']
+    graph = ['sim', 'mpc_controller', 'tactic_decision', 'mpc_controller', 'tactic_decision',
+             'mpc_controller', 'tactic_decision']
+    assert [host[i + 1] for i, a in enumerate(host) if a == '--node'] == [*graph, 'recorder']
+    assert '__node:=recorder' in lines[0]
+    res = _run([sys.executable, str(SCRIPTS / 'launch_sim.py'), '--compose', 'all', '--dry-run',
+                '--run-dir', str(tmp_path / 'run3'), '--record', str(tmp_path / 'run3' / 'bag'),
+                '--no-compose-recorder'], 120.0)
+    assert res.returncode == 0, res.stdout
+    lines = [ln for ln in res.stdout.splitlines() if not ln.startswith('#')]
+    assert len(lines) == 2, res.stdout  # the graph, the recorder on its own
+    host = lines[0].split()
+    assert [host[i + 1] for i, a in enumerate(host) if a == '--node'] == graph
     assert 'record.py' in lines[1]
 
 
@@ -291,7 +300,7 @@ def _criteria(run: Path, env: dict[str, str]) -> dict[str, dict[str, Any]]:
 @pytest.mark.ros
 @pytest.mark.parametrize('mode,extra,hosts', [
     ('uav', (), {'sim', 'uav1', 'uav2', 'uav3', 'recorder'}),
-    ('all', ('--compose-recorder',), {'graph'}),
+    ('all', (), {'graph'}),  # the recorder in the graph's process: the default
 ])
 def test_a_composed_paper_sim_run_passes_its_short_criteria(
         tmp_path: Path, mode: str, extra: tuple[str, ...], hosts: set[str]) -> None:

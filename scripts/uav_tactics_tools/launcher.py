@@ -83,8 +83,10 @@ class LaunchOptions:
     """Key file; None: ``config/keys/lab_keys.yaml`` in the lab, a new run key file otherwise."""
     compose: str = 'none'
     """Processes: ``none`` (one per node), ``uav`` (one per UAV), ``all`` (one for the graph)."""
-    compose_recorder: bool = False
-    """With ``compose='all'``: the recorder joins the graph's process too."""
+    compose_recorder: bool | None = None
+    """The recorder joins the graph's process; None: yes with ``compose='all'`` (the bag is
+    complete: a recorder of its own lost 4-10% of the messages of a composed graph on a loaded
+    machine), never otherwise."""
     compose_executor: str = 'lean'
     """The executor of a compose host (``lean`` or ``single``, see compose_host.py)."""
 
@@ -256,8 +258,9 @@ def compose_processes(nodes: Iterable[NodeSpec], mode: str, root: Path,
     mode
         ``none``: every node its own process (as before). ``uav``: per UAV one host with that
         UAV's mpc_controller and tactic_decision. ``all``: one host ``graph`` with the sim and
-        every mpc_controller and tactic_decision. A qball_driver, the HIL emulators and (unless
-        ``recorder``) the recorder keep a process of their own.
+        every mpc_controller and tactic_decision (and the recorder, with ``recorder``). A
+        qball_driver, the HIL emulators and (unless ``recorder``) the recorder keep a process of
+        their own.
     root
         Workspace root (the host is ``scripts/uav_tactics_tools/compose_host.py``).
     recorder
@@ -694,7 +697,9 @@ def prepare_run(options: LaunchOptions, root: Path | None = None,
         raise LaunchError('nothing to start (check --only)')
     if options.compose_recorder and options.compose != 'all':
         raise LaunchError('--compose-recorder needs --compose all')
-    processes = compose_processes(nodes, options.compose, root, options.compose_recorder,
+    hosted_recorder = (options.compose == 'all' if options.compose_recorder is None
+                       else options.compose_recorder)
+    processes = compose_processes(nodes, options.compose, root, hosted_recorder,
                                   options.compose_executor)
     _check_compose(processes, scenario, options.compose)
     for p in processes:

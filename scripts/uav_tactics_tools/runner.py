@@ -69,9 +69,12 @@ def build_parser(lab: bool) -> argparse.ArgumentParser:
                         'process with ' + ('every controller and decision node; each '
                                            'qball_driver keeps its own' if lab else
                                            'the sim and every controller and decision node')
-                        + '; the recorder keeps its own); one executor per process')
-    p.add_argument('--compose-recorder', action='store_true',
-                   help='with --compose all: the recorder joins that process too')
+                        + ', and the recorder unless --no-compose-recorder); one executor per '
+                        'process')
+    p.add_argument('--compose-recorder', action=argparse.BooleanOptionalAction, default=None,
+                   help='the recorder joins the --compose all process (the default with '
+                        '--compose all: a recorder of its own lost messages of a composed '
+                        'graph on a loaded machine)')
     p.add_argument('--compose-executor', choices=('lean', 'single'), default='lean',
                    help="executor of a shared process: lean (the default; rclpy's "
                         'SingleThreadedExecutor off the hot path) or single (the plain one)')
