@@ -44,7 +44,7 @@ from uav_tactics_control.core import (ControlConfig, FORMATION, MODE_NAMES, Tact
 from uav_tactics_control.model import default_models_path, PlantModel
 from uav_tactics_control.ros_common import (CLOCK_QOS, CONTROLLER_STATE_QOS, DiagnosticCounters,
                                             EMERGENCY_STOP_QOS, MISSION_START_QOS, ODOM_QOS,
-                                            odom_topic, SETPOINT_QOS, TACTIC_QOS)
+                                            odom_topic, SETPOINT_PUB_QOS, TACTIC_QOS)
 from uav_tactics_control.scenario import load_scenario, Scenario, ScenarioError
 from uav_tactics_control.timing import TickTiming
 from uav_tactics_msgs.msg import ControllerState, TacticDecision
@@ -257,7 +257,9 @@ class MpcControllerNode(Node):
         pub_events = PublisherEventCallbacks(use_default_callbacks=events)
         sub_events = SubscriptionEventCallbacks(use_default_callbacks=events)
         self._sub_events = sub_events
-        self._setpoint_pub = self.create_publisher(PointStamped, 'setpoint', SETPOINT_QOS,
+        # A deep writer history (ros_common.SETPOINT_PUB_QOS): a descheduled recorder still gets
+        # every setpoint; the readers keep depth 1.
+        self._setpoint_pub = self.create_publisher(PointStamped, 'setpoint', SETPOINT_PUB_QOS,
                                                    event_callbacks=pub_events)
         self._state_pub = self.create_publisher(ControllerState, 'controller_state',
                                                 CONTROLLER_STATE_QOS, event_callbacks=pub_events)
