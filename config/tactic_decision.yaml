@@ -16,7 +16,7 @@
     packet_period_s: 0.0                 # [s] 0 = scenario
     hop_limit: -1                        # -1 = scenario
     stamp_future_tolerance_s: 1.0        # [s] packets stamped later than now + this are rejected
-    relatch_wait_s: 2.0                  # [s, wall] longest wait for the controller's state before deciding
+    relatch_wait_s: 10.0                 # [s, wall] longest wait for the controller's state before deciding
     lockstep_wait_s: 1.0                 # [s, wall] lockstep: wait for a peer's t_(k-1) decision, a target's t_k sample
     blend_time_s: 5.0                    # [s] the controller's t_sm (tactic_since when re-latching)
     velocity_window_s: 1.0               # [s] least-squares window of a sensed target's velocity
