@@ -74,11 +74,32 @@ def launch(out: Path) -> int:
     except LaunchError as exc:
         print(f'soak: error: {exc}', file=sys.stderr)
         return 2
+    plan = _shift_solver_failures(plan, json.loads((out / 'schedule.json').read_text())['faults'])
     for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID', 'RMW_IMPLEMENTATION'):
         os.environ[k] = env[k]
     args = argparse.Namespace(startup_timeout=180.0, stall_timeout=180.0, grace=10.0,
                               quiet=True)
     return runner._run(plan, env, args)
+
+
+def _shift_solver_failures(plan: Any, schedule: list[dict[str, Any]]) -> Any:
+    """Move each forced solver failure back by the MPC ticks its controller misses before it."""
+    from uav_tactics_tools.launcher import params_document
+    dt = plan.scenario.timing.mpc_dt_s
+    index = {f'/uav{f["uav_ids"][0]}/mpc_controller': soak.solver_failure_tick(schedule, f, dt)
+             for f in schedule if f['kind'] == 'solver_failure'}
+    nodes = []
+    for n in plan.nodes:
+        if n.fqn in index:
+            params = dict(n.params)
+            params['force_solver_failure_from'] = index[n.fqn]
+            n = dataclasses.replace(n, params=tuple(params.items()))
+        nodes.append(n)
+    plan = dataclasses.replace(plan, nodes=tuple(nodes))
+    tmp = plan.params_file.with_name(plan.params_file.name + '.tmp')
+    tmp.write_text(yaml.safe_dump(params_document(plan.nodes), sort_keys=True), encoding='utf-8')
+    tmp.replace(plan.params_file)
+    return plan
 
 
 class _ClockMonitor:

@@ -130,6 +130,19 @@ def test_fault_windows_do_not_overlap_and_use_respawns() -> None:
     assert w[2][1] == 85.0 and w[2][2] == 100.0
 
 
+def test_solver_failure_tick_skips_the_ticks_lost_in_earlier_dropouts() -> None:
+    # The first soak: UAV3's failure at 349 s came 18 MPC ticks (9 s) late after these dropouts.
+    drops = [(65.2, 2.6, []), (124.2, 2.5, []), (150.3, 0.8, []), (178.3, 2.4, [2]),
+             (203.9, 3.0, [])]
+    faults = [{'kind': 'mocap_dropout', 'start_s': t, 'duration_s': d, 'uav_ids': u,
+               'values': {}} for t, d, u in drops]
+    fault = {'kind': 'solver_failure', 'start_s': 349.0, 'duration_s': 0.0, 'uav_ids': [3],
+             'values': {'ticks': 10}}
+    faults.append(fault)
+    assert soak.solver_failure_tick(faults, fault) == 698 - 18
+    assert soak.solver_failure_tick([fault], fault) == 698
+
+
 @pytest.mark.slow
 @pytest.mark.timeout(7200)
 def test_soak_30_min_paper_lab(tmp_path: Path) -> None:

@@ -39,6 +39,7 @@ __all__ = [
     'make_schedule',
     'memory_growth',
     'soak_scenario',
+    'solver_failure_tick',
     'window_run',
 ]
 
@@ -171,6 +172,30 @@ def fault_end_s(fault: dict[str, Any], mpc_dt_s: float = 0.5) -> float:
     if fault['kind'] == 'solver_failure':
         return fault['start_s'] + int(fault['values']['ticks']) * mpc_dt_s
     return fault['start_s'] + fault['duration_s']
+
+
+def solver_failure_tick(faults: list[dict[str, Any]], fault: dict[str, Any],
+                        mpc_dt_s: float = 0.5) -> int:
+    """
+    Return the ``force_solver_failure_from`` index that makes ``fault`` start at its start_s.
+
+    The controller counts the forced failures in its own MPC ticks, and it answers no MPC tick
+    while its odometry is missing: every MPC tick inside an earlier mocap dropout of its UAV is
+    one tick it never counts. faults.py maps start_s to ``round(start_s / mpc_dt_s)``, which
+    holds only without earlier dropouts (measured in the first soak: a 9 s late failsafe).
+    """
+    uid = fault['uav_ids'][0]
+    first = int(round(fault['start_s'] / mpc_dt_s))
+    missed = 0
+    for f in faults:
+        if f['kind'] != 'mocap_dropout' or f['start_s'] >= fault['start_s']:
+            continue
+        if f['uav_ids'] and uid not in f['uav_ids']:
+            continue
+        lo = math.ceil(f['start_s'] / mpc_dt_s - 1e-9)
+        hi = math.ceil((f['start_s'] + f['duration_s']) / mpc_dt_s - 1e-9)
+        missed += max(0, hi - lo)
+    return first - missed
 
 
 def soak_scenario(base: dict[str, Any], duration_s: float, faults: list[dict[str, Any]],
