@@ -12,13 +12,13 @@ a SIGKILLed launcher.
 import json
 import os
 from pathlib import Path
-import signal
 import subprocess
 import sys
 from typing import Any
 
 import pytest
-from tools_support import domain_id, ROOT, SCRIPTS, stop_group, wait_for
+from tools_support import (domain_id, ROOT, run_in_session as _run, SCRIPTS,
+                           sigkill_launcher_and_check_children, wait_for)
 import yaml
 
 from uav_tactics_tools import compose_host, launcher  # noqa: I100 (sys.path via conftest.py)
@@ -26,23 +26,6 @@ from uav_tactics_tools.supervisor import pid_alive
 
 HOST = SCRIPTS / 'uav_tactics_tools' / 'compose_host.py'
 SHORT_CRITERIA = ('S6', 'SEP', 'BOX')  # the paper_sim criteria that a 30 s mission can judge
-
-
-def _run(cmd: list[str], timeout_s: float, env: dict[str, str] | None = None
-         ) -> subprocess.CompletedProcess:
-    """Run ``cmd`` in its own session; its process group is stopped even on failure."""
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            start_new_session=True, env=env)
-    try:
-        out, _ = proc.communicate(timeout=timeout_s)
-    except subprocess.TimeoutExpired:
-        stop_group(proc)
-        out, _ = proc.communicate()
-        raise AssertionError(f'{cmd[1]} did not finish in {timeout_s:g} s:\n{out[-4000:]}') \
-            from None
-    finally:
-        stop_group(proc)
-    return subprocess.CompletedProcess(cmd, proc.returncode, out, '')
 
 
 def _env(offset: int) -> dict[str, str]:
@@ -337,24 +320,4 @@ def test_compose_hosts_die_with_a_sigkilled_launcher(tmp_path: Path) -> None:
                              '--duration', '10000', '--run-dir', str(run), '--quiet'],
                             env=_env(11), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             text=True, start_new_session=True)
-    pids: list[int] = []
-    try:
-        def all_started() -> bool:
-            try:
-                procs = json.loads((run / 'processes.json').read_text())
-            except (OSError, ValueError):
-                return False
-            pids[:] = [p['pid'] for p in procs.values()]
-            return len(procs) == 4  # sim and three UAV hosts
-        wait_for(all_started, 120.0, 'every process started')
-        assert all(pid_alive(p) for p in pids)
-        os.kill(proc.pid, signal.SIGKILL)  # the launcher only, not its children's groups
-        proc.wait(timeout=10)
-        wait_for(lambda: not any(pid_alive(p) for p in pids), 20.0,
-                 'the hosts to die with the launcher')
-    finally:
-        stop_group(proc)
-        for p in pids:
-            if pid_alive(p):
-                os.killpg(p, signal.SIGKILL)
-    assert not any(pid_alive(p) for p in pids)
+    sigkill_launcher_and_check_children(proc, run, 4, 120.0, 20.0)

@@ -9,13 +9,12 @@ nodes), so they test the launcher and not the nodes.
 import json
 import os
 from pathlib import Path
-import signal
 import subprocess
 import sys
 
 import pytest
-from tools_support import (domain_id, make_fake_root, ROOT, scenario, SCRIPTS, stop_group,
-                           tool_env, wait_for)
+from tools_support import (domain_id, make_fake_root, ROOT, scenario, SCRIPTS,
+                           sigkill_launcher_and_check_children, stop_group, tool_env)
 import yaml
 
 from uav_tactics_tools import launcher  # noqa: I100 (on sys.path through tools_support)
@@ -251,27 +250,7 @@ def test_children_die_with_a_sigkilled_launcher(tmp_path: Path) -> None:
                              'long', '--run-dir', str(run), '--quiet'],
                             env=tool_env(root, domain_id(0)), stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, start_new_session=True)
-    pids: list[int] = []
-    try:
-        def all_started() -> bool:
-            try:
-                procs = json.loads((run / 'processes.json').read_text())
-            except (OSError, ValueError):
-                return False
-            pids[:] = [p['pid'] for p in procs.values()]
-            return len(procs) == 5
-        wait_for(all_started, 60.0, 'every child started')
-        assert all(pid_alive(p) for p in pids)
-        os.kill(proc.pid, signal.SIGKILL)  # the launcher only, not its children's groups
-        proc.wait(timeout=10)
-        wait_for(lambda: not any(pid_alive(p) for p in pids), 10.0,
-                 'the children to die with the launcher')
-    finally:
-        stop_group(proc)
-        for p in pids:
-            if pid_alive(p):
-                os.killpg(p, signal.SIGKILL)
-    assert not any(pid_alive(p) for p in pids)
+    sigkill_launcher_and_check_children(proc, run, 5, 60.0, 10.0)
 
 
 @pytest.mark.ros

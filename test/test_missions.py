@@ -9,12 +9,11 @@ tier (./scripts/test --full) runs every scenario in full, paper_lab --hil includ
 
 import json
 from pathlib import Path
-import subprocess
 import sys
 from typing import Any
 
 import pytest
-from tools_support import ROOT, SCRIPTS, stop_group
+from tools_support import ROOT, run_in_session as _run, SCRIPTS
 import yaml
 
 from uav_tactics_control.scenario import Criterion  # noqa: I100 (sys.path via conftest.py)
@@ -26,21 +25,6 @@ RULEBASE = ROOT / 'config' / 'rulebase.yaml'
 needs_rulebase = pytest.mark.skipif(not RULEBASE.exists(),
                                     reason='config/rulebase.yaml (the committed rule base) '
                                     'is not in the checkout yet')
-
-
-def _run(cmd: list[str], timeout_s: float) -> subprocess.CompletedProcess:
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            start_new_session=True)
-    try:
-        out, _ = proc.communicate(timeout=timeout_s)
-    except subprocess.TimeoutExpired:
-        stop_group(proc)
-        out, _ = proc.communicate()
-        raise AssertionError(f'{cmd[1]} did not finish in {timeout_s:g} s:\n{out[-4000:]}') \
-            from None
-    finally:
-        stop_group(proc)
-    return subprocess.CompletedProcess(cmd, proc.returncode, out, '')
 
 
 def mission(tmp: Path, scenario: str, *extra: str, lab: bool = False,

@@ -7,6 +7,7 @@ independently of) the real nodes: the stand-in sim holds time at 0 until every e
 matched, then advances sim time at ``STANDIN_SPEED`` x real time and exits 0 at the end.
 """
 
+import json
 import os
 from pathlib import Path
 import signal
@@ -219,6 +220,56 @@ def stop_group(proc: subprocess.Popen, grace_s: float = 10.0) -> None:
             return
         except subprocess.TimeoutExpired:
             continue
+
+
+def run_in_session(cmd: list[str], timeout_s: float, env: dict[str, str] | None = None
+                   ) -> subprocess.CompletedProcess:
+    """Run ``cmd`` in its own session; its process group is stopped even on failure."""
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            start_new_session=True, env=env)
+    try:
+        out, _ = proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        stop_group(proc)
+        out, _ = proc.communicate()
+        raise AssertionError(f'{cmd[1]} did not finish in {timeout_s:g} s:\n{out[-4000:]}') \
+            from None
+    finally:
+        stop_group(proc)
+    return subprocess.CompletedProcess(cmd, proc.returncode, out, '')
+
+
+def sigkill_launcher_and_check_children(proc: subprocess.Popen, run: Path, children: int,
+                                        start_timeout_s: float, die_timeout_s: float) -> None:
+    """
+    SIGKILL a launcher once its ``children`` processes run; assert that they die with it.
+
+    The children are read from ``<run>/processes.json``. Whatever survives is killed by its
+    process group, and the launcher's group is stopped, even on failure.
+    """
+    from uav_tactics_tools.supervisor import pid_alive  # scripts/ is on the path (conftest.py)
+
+    pids: list[int] = []
+    try:
+        def all_started() -> bool:
+            try:
+                procs = json.loads((run / 'processes.json').read_text())
+            except (OSError, ValueError):
+                return False
+            pids[:] = [p['pid'] for p in procs.values()]
+            return len(procs) == children
+        wait_for(all_started, start_timeout_s, f'{children} child processes started')
+        assert all(pid_alive(p) for p in pids)
+        os.kill(proc.pid, signal.SIGKILL)  # the launcher only, not its children's groups
+        proc.wait(timeout=10)
+        wait_for(lambda: not any(pid_alive(p) for p in pids), die_timeout_s,
+                 'the children to die with the launcher')
+    finally:
+        stop_group(proc)
+        for p in pids:
+            if pid_alive(p):
+                os.killpg(p, signal.SIGKILL)
+    assert not any(pid_alive(p) for p in pids)
 
 
 def wait_for(cond: Callable[[], bool], timeout_s: float, what: str,
