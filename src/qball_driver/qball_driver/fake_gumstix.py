@@ -111,6 +111,7 @@ class FakeGumstix:
         self._model = _load_model(args.model, args.models_file)
         x, y, z = (float(v) for v in args.initial.split(','))
         self._state = np.array([[x, y, 0.0, 0.0]])
+        self._state_s = time.monotonic()  # time.monotonic() instant of self._state
         self._z = z
         self._yaw = args.initial_yaw_rad
         self._setpoint = np.array([[x, y]])
@@ -280,9 +281,14 @@ class FakeGumstix:
         if self._args.motive_pose_port <= 0:
             return
         enu = (float(self._state[0, 0]), float(self._state[0, 1]), self._z)
+        enu_velocity = (float(self._state[0, 2]), float(self._state[0, 3]), 0.0)
         up = self._args.up_axis
+        # A timed pose (state, velocity and the instant of the last integration step), so that
+        # fake_motive can place it at each frame's exposure instant.
         data = encode_pose(self._args.rigid_body_id, enu_to_motive_position(enu, up),
-                           enu_to_motive_quaternion(quaternion_from_yaw(self._yaw), up))
+                           enu_to_motive_quaternion(quaternion_from_yaw(self._yaw), up),
+                           velocity=enu_to_motive_position(enu_velocity, up),
+                           sample_s=self._state_s)
         try:
             self._pose_sock.sendto(data, (LOOPBACK, self._args.motive_pose_port))
         except OSError:
@@ -325,6 +331,7 @@ class FakeGumstix:
                 while next_step <= now:
                     self._integrate(dt_s)
                     next_step += dt_s
+                self._state_s = next_step  # each step advances the state to its scheduled end
                 if next_pose <= now:
                     self._send_pose()
                     next_pose = max(next_pose + pose_period, now)

@@ -41,16 +41,34 @@ LOOPBACK = '127.0.0.1'
 # x, y, z [m] and qx, qy, qz, qw, all in Motive's frame.
 POSE_MAGIC = b'QBP1'
 POSE_STRUCT = struct.Struct('<4sii7d')
+# Timed pose datagram: the same, then vx, vy, vz [m/s, Motive's frame] and the sample time [s,
+# time.monotonic() of this host]. fake_motive extrapolates the pose to each frame's exposure
+# instant, as a camera would see the body then. Without it the frames carried the newest pose
+# received from an unsynchronised 120 Hz sender, stamped with the frame's own time: consecutive
+# frames differed by 0, 1 or 2 pose steps, and the drivers' finite-difference velocity had a
+# noise of tens of percent (paper_lab --hil: phi_dot errors up to 0.07 rad/s).
+POSE_TIMED_MAGIC = b'QBP2'
+POSE_TIMED_STRUCT = struct.Struct('<4sii11d')
 CONTROL_PREFIX = b'CTL '
 HIRES_CLOCK_HZ = 10_000_000
 SUPPORTED_VERSIONS = ('3.0', '4.1')
 
 
 def encode_pose(body_id: int, position: tuple[float, float, float],
-                quaternion_xyzw: tuple[float, float, float, float], tracked: bool = True) -> bytes:
-    """Build the pose datagram that fake_gumstix sends to fake_motive (Motive frame)."""
-    return POSE_STRUCT.pack(POSE_MAGIC, body_id, 1 if tracked else 0, *position,
-                            *quaternion_xyzw)
+                quaternion_xyzw: tuple[float, float, float, float], tracked: bool = True,
+                velocity: tuple[float, float, float] | None = None,
+                sample_s: float | None = None) -> bytes:
+    """
+    Build the pose datagram that fake_gumstix sends to fake_motive (Motive frame).
+
+    With ``velocity`` [m/s] and ``sample_s`` (the time.monotonic() instant of the pose) it is
+    the timed datagram, which fake_motive extrapolates to each frame's exposure instant.
+    """
+    flags = 1 if tracked else 0
+    if velocity is None or sample_s is None:
+        return POSE_STRUCT.pack(POSE_MAGIC, body_id, flags, *position, *quaternion_xyzw)
+    return POSE_TIMED_STRUCT.pack(POSE_TIMED_MAGIC, body_id, flags, *position,
+                                  *quaternion_xyzw, *velocity, sample_s)
 
 
 @dataclass
@@ -63,6 +81,8 @@ class Body:
     quaternion_xyzw: tuple[float, float, float, float]
     velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
     tracked: bool = True
+    sample_s: float | None = None
+    """time.monotonic() instant of ``position`` (timed poses); None: a scripted body."""
 
 
 def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
@@ -220,10 +240,14 @@ class FakeMotive:
             return data
         self._frame_number += 1
         elapsed = now - self._t0
+        exposure_s = now - self._args.latency_ms * 1e-3
         bodies = []
         for body in sorted(self._bodies.values(), key=lambda b: b.body_id):
             tracked = body.tracked and body.body_id not in self._untracked
-            position = tuple(p + v * elapsed for p, v in zip(body.position, body.velocity))
+            # A timed pose is moved to this frame's exposure instant; a scripted body moves at
+            # its constant velocity from the start.
+            dt = elapsed if body.sample_s is None else exposure_s - body.sample_s
+            position = tuple(p + v * dt for p, v in zip(body.position, body.velocity))
             if tracked:
                 bodies.append(RigidBody(body.body_id, position, body.quaternion_xyzw, 0.0002, 1,
                                         True))
@@ -293,10 +317,13 @@ class FakeMotive:
         if data.startswith(CONTROL_PREFIX):
             self._on_control(data[len(CONTROL_PREFIX):].decode('utf-8', errors='replace'), addr)
             return
-        if len(data) != POSE_STRUCT.size or not data.startswith(POSE_MAGIC):
+        if len(data) == POSE_STRUCT.size and data.startswith(POSE_MAGIC):
+            _, body_id, flags, *values = POSE_STRUCT.unpack(data)
+        elif len(data) == POSE_TIMED_STRUCT.size and data.startswith(POSE_TIMED_MAGIC):
+            _, body_id, flags, *values = POSE_TIMED_STRUCT.unpack(data)
+        else:
             emit('bad_pose', address=list(addr), n_bytes=len(data))
             return
-        _, body_id, flags, *values = POSE_STRUCT.unpack(data)
         if not all(math.isfinite(v) for v in values):
             emit('bad_pose', address=list(addr), body_id=body_id)
             return
@@ -309,6 +336,9 @@ class FakeMotive:
         body.position = tuple(values[0:3])
         body.quaternion_xyzw = tuple(values[3:7])
         body.tracked = bool(flags & 1)
+        if len(values) == 11:
+            body.velocity = tuple(values[7:10])
+            body.sample_s = values[10]
 
     def _on_control(self, text: str, addr: tuple[str, int]) -> None:
         words = text.split()
