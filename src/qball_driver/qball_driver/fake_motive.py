@@ -260,7 +260,10 @@ class FakeMotive:
         if self._models_changed_frames > 0:
             self._models_changed_frames -= 1
             params |= 0x02
-        suffix = FrameSuffix(timestamp_s=self._frame_number * self._period_s,
+        # Motive's frame timestamp is the camera time since the start: the exposure instant, not
+        # frame_number * period (this loop skips frames when it falls behind, and the drivers
+        # difference poses over these timestamps).
+        suffix = FrameSuffix(timestamp_s=max(0.0, exposure_s - self._t0),
                              stamp_camera_mid_exposure=max(0, transmit - latency_ticks),
                              stamp_data_received=max(0, transmit - HIRES_CLOCK_HZ // 10_000),
                              stamp_transmit=transmit, params=params)
