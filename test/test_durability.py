@@ -56,6 +56,16 @@ def listed(bag: Path) -> tuple[int, int]:
     return len(info['relative_file_paths']), int(info['message_count'])
 
 
+def listed_count(bag: Path, topic: str) -> int:
+    """Return the messages of ``topic`` in the closed files of a bag (0 if unreadable)."""
+    try:
+        info = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+        return sum(int(t['message_count']) for t in info['topics_with_message_count']
+                   if t['topic_metadata']['name'] == topic)
+    except (OSError, yaml.YAMLError, TypeError, KeyError, ValueError):
+        return 0
+
+
 def test_a_sigkilled_launcher_leaves_a_complete_bag(tmp_path: Path) -> None:
     run = tmp_path / 'run'
     bag = run / 'bag'
@@ -73,9 +83,11 @@ def test_a_sigkilled_launcher_leaves_a_complete_bag(tmp_path: Path) -> None:
             except (OSError, ValueError):
                 return False
             pids.update({k: p['pid'] for k, p in procs.items()})
-            # a split closed after the mission started (odometry of t > 0 on the way)
-            return 'recorder' in pids and listed(bag)[0] >= 2
-        wait_for(running, 240.0, 'a running, recorded mission (two closed splits)',
+            # a split closed after the mission started: the start barrier's odometry of t = 0
+            # fills splits too, so wait for setpoints of every UAV in the closed files
+            return 'recorder' in pids and listed(bag)[0] >= 2 and all(
+                listed_count(bag, f'/uav{i}/setpoint') > 0 for i in (1, 2, 3))
+        wait_for(running, 240.0, 'a running, recorded mission (setpoints in closed splits)',
                  period_s=0.2)
         assert len(pids) == 1 + 3 * 2 + 1 and all(pid_alive(p) for p in pids.values())
         before_files, before_msgs = listed(bag)
