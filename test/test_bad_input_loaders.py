@@ -34,7 +34,7 @@ SCENARIOS = sorted((ROOT / 'config' / 'scenarios').glob('*.yaml'))
 # example, 200 per loader in CI, 2,000 with --full.
 SETTINGS = batch_settings(batch=5)
 UNKNOWN = 'zz_unknown_key'
-_PATHS: dict[int, list[tuple]] = {}  # the node paths of each source tree (computed once)
+_PATHS: dict[str, list[tuple]] = {}  # the node paths of each source text (computed once)
 
 
 def _rulebase_file(folder: Path) -> Path:
@@ -108,7 +108,9 @@ def mutated(draw: st.DrawFn, tree: object, text: str) -> tuple[str, bytes, tuple
         at = draw(st.integers(0, len(data)))
         junk = draw(st.binary(min_size=1, max_size=64))
         return op, draw(st.sampled_from([data[:at] + junk + data[at:], junk])), ()
-    paths = _PATHS.setdefault(id(tree), [p for p in _paths(tree) if p])
+    # Keyed by the text, not id(tree): a tree of an earlier test can be freed and its id
+    # reused by another loader's tree, whose key paths would then be wrong.
+    paths = _PATHS.setdefault(text, [p for p in _paths(tree) if p])
     data = copy.deepcopy(tree)
     if op == 'unknown':
         dicts = [()] + [p for p in paths if isinstance(_get(data, p), dict)]
