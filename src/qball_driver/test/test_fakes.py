@@ -220,3 +220,32 @@ def test_emulators_refuse_non_loopback_and_bad_arguments() -> None:
                         ready_timeout_s=10.0).start()
     with pytest.raises(RuntimeError, match='rate-hz'):
         EmulatorProcess('fake_motive', ['--rate-hz', '0'], ready_timeout_s=10.0).start()
+
+
+def test_fake_motive_moves_a_timed_pose_to_the_frames_exposure_instant() -> None:
+    from qball_driver.fake_motive import build_parser, encode_pose, FakeMotive
+    from qball_driver.natnet import parse_packet, Version
+    args = build_parser().parse_args(['--command-port', '0', '--pose-port', '0',
+                                      '--up-axis', 'z', '--latency-ms', '5'])
+    server = FakeMotive(args)
+    try:
+        sampled = time.monotonic() - 0.1
+        server._on_pose(encode_pose(7, (1.0, 2.0, 3.0), (0.0, 0.0, 0.0, 1.0),
+                                    velocity=(0.5, -1.0, 0.0), sample_s=sampled),
+                        ('127.0.0.1', 1))
+        time.sleep(0.02)  # past the 5 ms latency after the start: a positive frame timestamp
+        now = time.monotonic()
+        frame = parse_packet(server._frame(now), Version.parse('3.0')).message
+        body = {b.body_id: b for b in frame.rigid_bodies}[7]
+        exposure = now - 0.005
+        assert body.position[0] == pytest.approx(1.0 + 0.5 * (exposure - sampled), abs=1e-5)
+        assert body.position[1] == pytest.approx(2.0 - 1.0 * (exposure - sampled), abs=1e-5)
+        assert frame.timestamp_s == pytest.approx(exposure - server._t0, abs=1e-6)
+        # the untimed datagram keeps the pose as sent
+        server._on_pose(encode_pose(8, (4.0, 5.0, 6.0), (0.0, 0.0, 0.0, 1.0)), ('127.0.0.1', 1))
+        frame = parse_packet(server._frame(time.monotonic()), Version.parse('3.0')).message
+        assert {b.body_id: b for b in frame.rigid_bodies}[8].position == pytest.approx(
+            (4.0, 5.0, 6.0), abs=1e-6)
+    finally:
+        server._command.close()
+        server._pose.close()
