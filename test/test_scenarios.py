@@ -74,3 +74,15 @@ def test_a_bad_scenario_file_is_rejected_naming_the_file_and_the_key(
     with pytest.raises(ScenarioError) as info:
         load_scenario(bad)
     assert str(bad) in str(info.value) and key in str(info.value)
+
+
+@pytest.mark.parametrize('uav_ids', ['«7', [1.5], [True], [0], {'a': 1}])
+def test_fault_uav_ids_must_be_a_list_of_uav_ids(tmp_path: Path, uav_ids: object) -> None:
+    # found by the loader fuzzing: a string became int() of its characters (ValueError)
+    data = yaml.safe_load((ROOT / 'config' / 'scenarios' / 'fault_mocap_all_2s.yaml').read_text())
+    data['faults'][0]['uav_ids'] = uav_ids
+    path = tmp_path / 'bad.yaml'
+    path.write_text(yaml.safe_dump(data, allow_unicode=True), encoding='utf-8')
+    with pytest.raises(ScenarioError, match=r'faults\[0\]\.uav_ids') as info:
+        load_scenario(path)
+    assert str(path) in str(info.value)

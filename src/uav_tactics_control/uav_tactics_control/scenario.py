@@ -465,7 +465,11 @@ def scenario_from_dict(data: Any, source: str = '<scenario>') -> Scenario:
         kind = f.text('kind', choices=FAULT_KINDS)
         start = f.number('start_s', lo=0.0)
         duration = f.number('duration_s', 0.0, lo=0.0)
-        uav_ids = tuple(int(v) for v in f.raw('uav_ids', []))
+        raw_ids = f.raw('uav_ids', [])
+        if not isinstance(raw_ids, (list, tuple)) or not all(
+                isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in raw_ids):
+            raise f.error('uav_ids', f'must be a list of UAV ids (integers >= 1), got {raw_ids!r}')
+        uav_ids = tuple(raw_ids)
         values = f.raw('values', {})
         if not isinstance(values, Mapping):
             raise f.error('values', 'must be a mapping')
