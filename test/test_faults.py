@@ -15,12 +15,11 @@ Pure tests of the judgement and the run glue come first (no DDS).
 import json
 import math
 from pathlib import Path
-import subprocess
 import sys
 
 import numpy as np
 import pytest
-from tools_support import ROOT, SCRIPTS, stop_group
+from tools_support import ROOT, run_in_session, SCRIPTS
 
 from uav_tactics_control.scenario import load_scenario  # noqa: I100 (sys.path via conftest.py)
 from uav_tactics_tools import faults
@@ -159,23 +158,14 @@ def _campaign(tmp: Path, name: str, *extra: str, timeout_s: float) -> dict:
     out = tmp / 'campaign'
     cmd = [sys.executable, str(SCRIPTS / 'fault_campaign.py'), name, '--out', str(out),
            '--table', str(tmp / 'table.md'), *extra]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            start_new_session=True)
-    try:
-        log, _ = proc.communicate(timeout=timeout_s)
-    except subprocess.TimeoutExpired:
-        stop_group(proc)
-        log, _ = proc.communicate()
-        raise AssertionError(f'{name} did not finish in {timeout_s:g} s:\n{log[-4000:]}') \
-            from None
-    finally:
-        stop_group(proc)
+    res = run_in_session(cmd, timeout_s)
+    log = res.stdout
     docs = [json.loads(p.read_text()) for p in sorted(out.glob('*/*/fault.json'))]
     assert docs, log[-4000:]
     lines = [f'{c["name"]}: {c["detail"]}' for d in docs for c in d['checks'] if not c['passed']]
     lines += [f'{c["id"]}={c["value"]} ({c["op"]} {c["bound"]})' for d in docs
               for c in d['criteria'] if not c['pass']]
-    assert proc.returncode == 0 and all(d['passed'] for d in docs), '\n'.join(lines) or log[-3000:]
+    assert res.returncode == 0 and all(d['passed'] for d in docs), '\n'.join(lines) or log[-3000:]
     assert (tmp / 'table.md').read_text().count(f'`{name}`') >= 1
     return docs[0]
 
