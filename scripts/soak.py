@@ -292,7 +292,7 @@ def judge(out: Path, margin_s: float) -> dict[str, Any]:
 
     # 4. every fault on its own window, as faults.py judges it
     inner_dt = 1.0 / sc.timing.inner_rate_hz
-    timeout_s = faults_mod._mpc_param(root, 'odom_timeout_s', 0.1)
+    timeout_s = faults_mod.mpc_param(root, 'odom_timeout_s', 0.1)
     max_fail = int(_mpc_int(root, 'max_solver_failures', 8))
     events = summary.get('events', [])
     windows = soak.fault_windows(schedule, events, run.end_s, sc.timing.mpc_dt_s)
@@ -304,7 +304,7 @@ def judge(out: Path, margin_s: float) -> dict[str, Any]:
         sub_events = [e for e in events if e.get('node') == key and e.get('t_s') is not None
                       and lo - 1e-6 <= e['t_s'] <= hi + 1e-6]
         try:
-            fc, ttf, ttr = faults_mod._kind_checks(sub, run_dir / 'bag', {'events': sub_events},
+            fc, ttf, ttr = faults_mod.fault_checks(sub, run_dir / 'bag', {'events': sub_events},
                                                    timeout_s, inner_dt, max_fail)
             fchecks = [dataclasses.asdict(c) for c in fc]
         except Exception as exc:  # noqa: B902 (a fault that cannot be judged fails, reported)
@@ -348,7 +348,7 @@ def judge(out: Path, margin_s: float) -> dict[str, Any]:
 
 
 def _mpc_int(root: Path, name: str, default: int) -> float:
-    return faults_mod._mpc_param(root, name, float(default))
+    return faults_mod.mpc_param(root, name, float(default))
 
 
 def print_table(doc: dict[str, Any]) -> None:

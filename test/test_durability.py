@@ -189,10 +189,16 @@ def test_a_full_disk_stops_the_recording_not_the_mission(tmp_path: Path) -> None
         stop_group(proc)
         log.close()
     out = log_path.read_text()
-    assert proc.returncode == 0, out[-3000:]
+    # The mission ran to its end, but its bag is incomplete: the run is reported as failed
+    # (exit 1), with the recorder's cause.
+    assert proc.returncode == 1, out[-3000:]
     summary = json.loads((run / 'launch.json').read_text())
-    assert summary['outcome'] == 'mission_end' and summary['ok'], summary
+    assert summary['outcome'] == 'mission_end' and not summary['ok'], summary
     assert summary['mission_s'] >= duration_s, summary
+    assert summary['recording_stopped'] == 'No space left on device (ENOSPC)', summary
+    assert summary['failures'] == ['recording stopped: No space left on device (ENOSPC) (the bag '
+                                   'keeps its closed files)'], summary
+    assert 'the recorder stopped recording (No space left on device (ENOSPC))' in out, out[-3000:]
     rec_log = (run / 'logs' / 'recorder.log').read_text()
     stops = [ln for ln in rec_log.splitlines() if 'recording stopped: bag' in ln]
     assert len(stops) == 1, rec_log

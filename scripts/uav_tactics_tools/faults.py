@@ -29,7 +29,7 @@ import dataclasses
 import json
 import math
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterable
 
 import numpy as np
 from uav_tactics_control.scenario import Criterion, load_scenario, Scenario
@@ -44,8 +44,11 @@ __all__ = [
     'RECOVERY_MARGIN_S',
     'analyse',
     'fallback_rulebase',
+    'fault_checks',
     'fault_window',
+    'mpc_param',
     'prepare_fault_run',
+    'solver_failure_tick',
     'write_table',
 ]
 
@@ -121,6 +124,29 @@ def fallback_rulebase(folder: Path) -> Path:
     return path
 
 
+def solver_failure_tick(faults: Iterable[Any], fault: Any, uid: int, mpc_dt_s: float) -> int:
+    """
+    Return the ``force_solver_failure_from`` index that makes ``fault`` start at its start_s.
+
+    ``faults`` are every fault of the run (objects or namespaces with ``kind``, ``start_s``,
+    ``duration_s`` and ``uav_ids``; empty ``uav_ids``: every UAV). The controller counts the
+    forced failures in its own MPC ticks, and it answers no MPC tick while its odometry is
+    missing: every MPC tick inside an earlier mocap dropout of UAV ``uid`` is one it never
+    counts (measured in the first soak, before this rule: a failsafe 9 s late).
+    """
+    first = int(round(fault.start_s / mpc_dt_s))
+    missed = 0
+    for f in faults:
+        if f.kind != 'mocap_dropout' or f.start_s >= fault.start_s:
+            continue
+        if f.uav_ids and uid not in f.uav_ids:
+            continue
+        lo = math.ceil(f.start_s / mpc_dt_s - 1e-9)
+        hi = math.ceil((f.start_s + f.duration_s) / mpc_dt_s - 1e-9)
+        missed += max(0, hi - lo)
+    return first - missed
+
+
 def _node_extra_params(scenario: Scenario) -> dict[str, dict[str, Any]]:
     """Return per-node parameters that the scenario's faults need (``{fqn: {name: value}}``)."""
     extra: dict[str, dict[str, Any]] = {}
@@ -128,8 +154,8 @@ def _node_extra_params(scenario: Scenario) -> dict[str, dict[str, Any]]:
         if f.kind != 'solver_failure':
             continue
         ticks = int(f.value('ticks', 3))
-        first = int(round(f.start_s / scenario.timing.mpc_dt_s))
         for uid in f.uav_ids or scenario.uav_ids:
+            first = solver_failure_tick(scenario.faults, f, uid, scenario.timing.mpc_dt_s)
             extra.setdefault(f'/uav{uid}/mpc_controller', {}).update(
                 {'force_solver_failure': ticks, 'force_solver_failure_from': first})
     return extra
@@ -260,9 +286,18 @@ def fault_window(scenario: Scenario, summary: dict[str, Any]) -> tuple[float, fl
 
 
 def _timeout_checks(run: RunData, uids: list[int], start: float, end: float,
-                    timeout_s: float, inner_dt: float) -> tuple[list[Check], float | None,
-                                                                float | None]:
-    """Failsafe within one inner tick of the odometry timeout; ends when odometry returns."""
+                    timeout_s: float, inner_dt: float,
+                    arrival: bool = False) -> tuple[list[Check], float | None, float | None]:
+    """
+    Failsafe within one inner tick of the odometry timeout; ends when odometry returns.
+
+    The end is bounded by one inner tick after the returning odometry's stamp, or with
+    ``arrival`` (HIL, real time) after its arrival: the recorder's reception of it, which a
+    controller on the same host sees at the same time. On HIL a pose reaches the controller
+    about 11 ms after its exposure instant (median; up to 50 ms at p99 on the saturated
+    2-core machine), so a controller that leaves failsafe at its very next tick can be more
+    than one tick after the stamp.
+    """
     checks: list[Check] = []
     t_fs_all: list[float] = []
     t_rec_all: list[float] = []
@@ -290,13 +325,17 @@ def _timeout_checks(run: RunData, uids: list[int], start: float, end: float,
             continue
         t_fs_all.append(t_fs)
         t_back = float(after[0]) if len(after) else None
+        t_ref = t_back
+        if arrival and t_back is not None and 'recv' in odom:
+            t_ref = max(t_back, float(odom['recv'][odom['t'] >= end - EPS][0]))
         t_rec = _first(st['t'], (st['t'] > t_fs + EPS) & (st['mode'] != MODE_FAILSAFE))
-        ok = (t_back is not None and t_rec is not None
-              and t_back - EPS <= t_rec <= t_back + inner_dt + EPS)
+        ok = (t_back is not None and t_rec is not None and t_ref is not None
+              and t_back - EPS <= t_rec <= t_ref + inner_dt + EPS)
+        where = (f', received at {t_ref:.4f} s' if arrival and t_ref is not None else '')
         checks.append(Check(
             f'uav{u}.failsafe_ends', ok,
-            f'odometry back at {t_back} s, MODE_FAILSAFE left at {t_rec} s (bound: within '
-            f'{inner_dt:g} s)'))
+            f'odometry back at {t_back} s{where}, MODE_FAILSAFE left at {t_rec} s (bound: '
+            f'within {inner_dt:g} s after its {"arrival" if arrival else "stamp"})'))
         if t_rec is not None:
             t_rec_all.append(t_rec)
     ttf = (max(t_fs_all) - start) if t_fs_all and len(t_fs_all) == len(uids) else None
@@ -434,9 +473,18 @@ def _event_times(summary: dict[str, Any]) -> tuple[Events, Events]:
     return kills, resp
 
 
-def _kind_checks(run: RunData, bag: Path, summary: dict[str, Any], timeout_s: float,
+def fault_checks(run: RunData, bag: Path, summary: dict[str, Any], timeout_s: float,
                  inner_dt: float, max_solver_failures: int,
                  lab: bool = False) -> tuple[list[Check], float | None, float | None]:
+    """
+    Judge each fault of ``run.scenario`` on its own expected outcome.
+
+    ``summary`` is the launcher's (its ``events``: kills and respawns); ``timeout_s`` the
+    controllers' odometry timeout, ``inner_dt`` their inner-loop period [s]; ``lab``: a HIL run
+    (a mocap dropout is judged on the odometry gap it made). Return the checks, the time to
+    failsafe and the time to recover [s] (None where they do not apply). The soak judges each
+    of its faults with this, on a window of its run.
+    """
     sc = run.scenario
     checks: list[Check] = []
     ttf: float | None = None
@@ -456,7 +504,7 @@ def _kind_checks(run: RunData, bag: Path, summary: dict[str, Any], timeout_s: fl
                 notes.append(note)
                 los.append(lo)
                 his.append(hi)
-                c, a, b = _timeout_checks(run, [u], lo, hi, timeout_s, inner_dt)
+                c, a, b = _timeout_checks(run, [u], lo, hi, timeout_s, inner_dt, arrival=True)
                 checks += c
                 ttfs.append(None if a is None else a + lo - start)
                 ttrs.append(b)
@@ -621,7 +669,8 @@ def _flee_checks(run: RunData, sc: Scenario) -> tuple[list[Check], float | None]
     return checks, (t_join - rel) if t_join is not None else None
 
 
-def _mpc_param(root: Path, name: str, default: float, lab: bool = False) -> float:
+def mpc_param(root: Path, name: str, default: float, lab: bool = False) -> float:
+    """Return an mpc_controller parameter from its config file (``default`` if absent)."""
     config = 'mpc_controller_lab.yaml' if lab else 'mpc_controller.yaml'
     try:
         data = yaml.safe_load((root / 'config' / config).read_text())
@@ -654,8 +703,8 @@ def analyse(bag: Path, summary: dict[str, Any], root: Path, short: bool = False,
     run = load_run(bag, scenario)
     sc = run.scenario
     inner_dt = 1.0 / sc.timing.inner_rate_hz
-    timeout_s = _mpc_param(root, 'odom_timeout_s', 0.1, lab)
-    max_fail = int(_mpc_param(root, 'max_solver_failures', 8, lab))
+    timeout_s = mpc_param(root, 'odom_timeout_s', 0.1, lab)
+    max_fail = int(mpc_param(root, 'max_solver_failures', 8, lab))
     checks = [Check('launcher', bool(summary.get('ok')),
                     f'launcher outcome {summary.get("outcome")}, failures '
                     f'{summary.get("failures")}')]
@@ -667,7 +716,7 @@ def analyse(bag: Path, summary: dict[str, Any], root: Path, short: bool = False,
                         'whole run'))
     checks.append(Check('separation', sep.passed, f'min {sep.value:.3f} m ({sep.note}), whole '
                         'run'))
-    kind_checks, ttf, ttr = _kind_checks(run, bag, summary, timeout_s, inner_dt, max_fail, lab)
+    kind_checks, ttf, ttr = fault_checks(run, bag, summary, timeout_s, inner_dt, max_fail, lab)
     checks += kind_checks
     flee, t_join = _flee_checks(run, sc)
     checks += flee

@@ -93,6 +93,13 @@ class GraphProbe:
         self._clock_sub = self.node.create_subscription(Clock, '/clock', self._on_clock,
                                                         CLOCK_QOS)
         self._header = Header
+        # The recorder's ERROR status after a write error (a full disk): the run goes on, but
+        # its bag is incomplete, so the launcher reports it as a failure of the run.
+        self.recording_stopped = ''
+        from diagnostic_msgs.msg import DiagnosticArray
+        from uav_tactics_control.ros_common import DIAGNOSTICS_QOS
+        self._diag_sub = self.node.create_subscription(DiagnosticArray, '/diagnostics',
+                                                       self._on_diagnostics, DIAGNOSTICS_QOS)
         self._start_pub = (self.node.create_publisher(Header, '/mission/start',
                                                       MISSION_START_QOS)
                            if publish_mission_start else None)
@@ -100,6 +107,14 @@ class GraphProbe:
     def _on_clock(self, msg: object) -> None:
         self.clock_seen = True
         self.sim_time_s = float(msg.clock.sec) + 1e-9 * float(msg.clock.nanosec)
+
+    def _on_diagnostics(self, msg: object) -> None:
+        for status in msg.status:
+            if status.name.rsplit('/', 1)[-1] != 'recorder' or self.recording_stopped:
+                continue
+            cause = next((kv.value for kv in status.values if kv.key == 'stopped'), '')
+            if cause:
+                self.recording_stopped = cause
 
     def spin_once(self, timeout_s: float) -> None:
         """Process callbacks for at most ``timeout_s``."""

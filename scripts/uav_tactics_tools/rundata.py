@@ -95,7 +95,8 @@ def _yaw(q: Any) -> float:
     return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
 
 
-ODOM_FIELDS = ('t', 'x', 'y', 'z', 'vx', 'vy')
+# recv: the recorder's log time of the message (its reception, on the recorder's clock)
+ODOM_FIELDS = ('t', 'x', 'y', 'z', 'vx', 'vy', 'recv')
 SETPOINT_FIELDS = ('t', 'x', 'y', 'z')
 TACTIC_FIELDS = ('t', 'tactic', 'since', 'wish', 'fuzzy', 'known', 'distance', 'encircling',
                  'capacity')
@@ -135,7 +136,7 @@ def load_run(bag_dir: Path, scenario: Scenario | None = None, typestore: Any = N
     starts: list[float] = []
     counts: dict[str, int] = {}
     with AnyReader([bag_dir], default_typestore=store) as reader:
-        for conn, _ts, raw in reader.messages():
+        for conn, log_ns, raw in reader.messages():
             topic = conn.topic
             counts[topic] = counts.get(topic, 0) + 1
             parts = topic.strip('/').split('/')
@@ -153,7 +154,8 @@ def load_run(bag_dir: Path, scenario: Scenario | None = None, typestore: Any = N
                     v = msg.twist.twist.linear
                     c, s = math.cos(yaw), math.sin(yaw)
                     odom.setdefault(uid, []).append(
-                        (t, p.x, p.y, p.z, c * v.x - s * v.y, s * v.x + c * v.y))
+                        (t, p.x, p.y, p.z, c * v.x - s * v.y, s * v.x + c * v.y,
+                         1e-9 * log_ns))
                 elif leaf == 'setpoint':
                     setpoints.setdefault(uid, []).append((t, msg.point.x, msg.point.y,
                                                           msg.point.z))
@@ -177,7 +179,7 @@ def load_run(bag_dir: Path, scenario: Scenario | None = None, typestore: Any = N
                 c, s = math.cos(yaw), math.sin(yaw)
                 targets.setdefault(int(head[6:]), []).append(
                     (_stamp(msg.header.stamp), p.x, p.y, p.z, c * v.x - s * v.y,
-                     s * v.x + c * v.y))
+                     s * v.x + c * v.y, 1e-9 * log_ns))
     t0 = min(starts) if starts else 0.0
 
     def shift(series: Series, *keys: str) -> Series:
@@ -186,8 +188,9 @@ def load_run(bag_dir: Path, scenario: Scenario | None = None, typestore: Any = N
         return series
     return RunData(
         scenario=scenario, mission_start_s=t0,
-        odom={u: shift(_rows_to_series(r, ODOM_FIELDS), 't') for u, r in sorted(odom.items())},
-        targets={j: shift(_rows_to_series(r, ODOM_FIELDS), 't')
+        odom={u: shift(_rows_to_series(r, ODOM_FIELDS), 't', 'recv')
+              for u, r in sorted(odom.items())},
+        targets={j: shift(_rows_to_series(r, ODOM_FIELDS), 't', 'recv')
                  for j, r in sorted(targets.items())},
         setpoints={u: shift(_rows_to_series(r, SETPOINT_FIELDS), 't')
                    for u, r in sorted(setpoints.items())},

@@ -190,6 +190,7 @@ def _run(plan: RunPlan, env: dict[str, str], args: argparse.Namespace) -> int:
     hil_events = [{'start_s': t, 'payload': payload, 'done': False}
                   for t, payload in plan.hil_events]
     respawn = plan.scenario.respawn
+    recording_stopped = ''
     try:
         probe = GraphProbe(graph_expectations(plan.nodes, plan.scenario.uav_ids),
                            publish_mission_start=plan.publish_mission_start)
@@ -264,6 +265,10 @@ def _run(plan: RunPlan, env: dict[str, str], args: argparse.Namespace) -> int:
                     ev['done'] = True
                     _send_hil(ev['payload'])
                     sup.say(f'HIL at t = {mission_s:.2f} s: fake_motive {ev["payload"].decode()}')
+            if probe.recording_stopped and not recording_stopped:
+                recording_stopped = probe.recording_stopped
+                sup.say(f'the recorder stopped recording ({recording_stopped}): the mission goes '
+                        'on, the bag keeps its closed files, and the run will end as FAILED')
             if plan.use_sim_time and up_at is not None:
                 if probe.sim_time_s > last_clock[0]:
                     last_clock = (probe.sim_time_s, now)
@@ -287,7 +292,10 @@ def _run(plan: RunPlan, env: dict[str, str], args: argparse.Namespace) -> int:
         for key in killed:
             failures.append(f'{key} needed SIGKILL')
         if probe is not None:
+            recording_stopped = recording_stopped or probe.recording_stopped
             probe.close()
+    if recording_stopped:
+        failures.append(f'recording stopped: {recording_stopped} (the bag keeps its closed files)')
     wall = time.monotonic() - t0
     times = os.times()  # the children were waited for: their CPU time is in
     ok = outcome == 'mission_end' and not failures
@@ -297,6 +305,7 @@ def _run(plan: RunPlan, env: dict[str, str], args: argparse.Namespace) -> int:
                          'launcher': times.user + times.system},
                'wall_s': wall, 'mission_s': sim_end,
                'speed': (sim_end / (wall - (up_at or 0.0))) if wall > (up_at or 0.0) else None,
+               'recording_stopped': recording_stopped or None,
                'restarts': {c.key: c.restarts for c in sup.children.values() if c.restarts},
                'events': events}
     (plan.run_dir / 'launch.json').write_text(json.dumps(summary, indent=1), encoding='utf-8')

@@ -24,9 +24,11 @@ Pure module (numpy + yaml, no rclpy). Three parts:
 import copy
 import dataclasses
 import math
+import types
 from typing import Any
 
 import numpy as np
+from uav_tactics_tools import faults as faults_mod
 from uav_tactics_tools.rundata import RunData
 
 __all__ = [
@@ -176,26 +178,13 @@ def fault_end_s(fault: dict[str, Any], mpc_dt_s: float = 0.5) -> float:
 
 def solver_failure_tick(faults: list[dict[str, Any]], fault: dict[str, Any],
                         mpc_dt_s: float = 0.5) -> int:
-    """
-    Return the ``force_solver_failure_from`` index that makes ``fault`` start at its start_s.
-
-    The controller counts the forced failures in its own MPC ticks, and it answers no MPC tick
-    while its odometry is missing: every MPC tick inside an earlier mocap dropout of its UAV is
-    one tick it never counts. faults.py maps start_s to ``round(start_s / mpc_dt_s)``, which
-    holds only without earlier dropouts (measured in the first soak: a 9 s late failsafe).
-    """
-    uid = fault['uav_ids'][0]
-    first = int(round(fault['start_s'] / mpc_dt_s))
-    missed = 0
-    for f in faults:
-        if f['kind'] != 'mocap_dropout' or f['start_s'] >= fault['start_s']:
-            continue
-        if f['uav_ids'] and uid not in f['uav_ids']:
-            continue
-        lo = math.ceil(f['start_s'] / mpc_dt_s - 1e-9)
-        hi = math.ceil((f['start_s'] + f['duration_s']) / mpc_dt_s - 1e-9)
-        missed += max(0, hi - lo)
-    return first - missed
+    """Return faults.solver_failure_tick for schedule entries (dicts) of UAV uav_ids[0]."""
+    def ns(f: dict[str, Any]) -> types.SimpleNamespace:
+        return types.SimpleNamespace(kind=f['kind'], start_s=float(f['start_s']),
+                                     duration_s=float(f.get('duration_s', 0.0)),
+                                     uav_ids=tuple(f.get('uav_ids') or ()))
+    return faults_mod.solver_failure_tick([ns(f) for f in faults], ns(fault),
+                                          int(fault['uav_ids'][0]), mpc_dt_s)
 
 
 def soak_scenario(base: dict[str, Any], duration_s: float, faults: list[dict[str, Any]],

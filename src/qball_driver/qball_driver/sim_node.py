@@ -416,7 +416,8 @@ class SimNode(Node):
           _float_range(0.0, 1.0e6))
         d('expect_decision_nodes', True,
           'Wait for a decision node per UAV (a publisher on /uav<i>/tactic) and its answers')
-        d('expect_recorder', False, 'Hold sim time at 0 until the recorder node exists')
+        d('expect_recorder', False, 'Hold sim time at 0 until the recorder subscribes to every '
+          "UAV's odometry and setpoint topics")
         d('recorder_node_name', 'recorder', 'Name of the recorder node (any namespace)')
         d('start_airborne', True, 'UAVs start at the formation altitude (false: on the ground)')
         d('models_file', '', 'models.yaml of the plant; empty: the repository config/models.yaml')
@@ -513,11 +514,23 @@ class SimNode(Node):
                             for e in self.get_publishers_info_by_topic(self._tactic_topics[i])}
                 if not (tac_pubs & odom_subs) or self._tactic_subs[i].get_publisher_count() == 0:
                     missing.append(f'/uav{uid}/tactic_decision')
-        if self._expect_recorder:
-            names = [name for name, _ in self.get_node_names_and_namespaces()]
-            if self._recorder_name not in names:
-                missing.append(self._recorder_name)
+        if self._expect_recorder and not self._recorder_subscribed():
+            missing.append(self._recorder_name)
         return missing
+
+    def _recorder_subscribed(self) -> bool:
+        """
+        Return True once the recorder subscribes to every UAV's odometry and setpoint.
+
+        The node's name alone is not enough: it appears in the graph before its subscriptions
+        do, and a mission started then loses the first half second of its bag.
+        """
+        for i, uid in enumerate(self._uav_ids):
+            for topic in (odom_topic(uid), self._setpoint_topics[i]):
+                names = {e.node_name for e in self.get_subscriptions_info_by_topic(topic)}
+                if self._recorder_name not in names:
+                    return False
+        return True
 
     def _absent(self) -> list[str]:
         """Return the nodes whose answer for the current tick is missing (for the warning)."""

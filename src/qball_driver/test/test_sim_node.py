@@ -154,7 +154,7 @@ class Recorder:
     """A node named ``recorder`` that keeps the raw bytes of what the sim publishes."""
 
     def __init__(self, context: Context, uav_ids: tuple[int, ...],
-                 target_ids: tuple[int, ...]) -> None:
+                 target_ids: tuple[int, ...], setpoints: bool = True) -> None:
         self.node = Node('recorder', context=context)
         self.raw: dict[str, list[bytes]] = {}
         topics = [f'/uav{u}/odom' for u in uav_ids] + [f'/target{j}/odom' for j in target_ids]
@@ -162,9 +162,17 @@ class Recorder:
             self._subscribe(Odometry, topic, RECORD_QOS)
         self._subscribe(Clock, '/clock', RECORD_QOS)
         self._subscribe(Header, '/mission/start', MISSION_START_QOS)
+        self._uav_ids = uav_ids
+        if setpoints:
+            self.subscribe_setpoints()
         self.diagnostics: list[DiagnosticArray] = []
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self.diagnostics.append,
                                       DIAGNOSTICS_QOS)
+
+    def subscribe_setpoints(self) -> None:
+        """Subscribe to every UAV's setpoint (the last subscriptions the sim waits for)."""
+        for u in self._uav_ids:
+            self._subscribe(PointStamped, f'/uav{u}/setpoint', RECORD_QOS)
 
     def _subscribe(self, msg_type: type, topic: str, qos: QoSProfile) -> None:
         store = self.raw.setdefault(topic, [])
@@ -341,8 +349,13 @@ def test_holds_at_zero_until_matched_then_publishes_every_topic_at_its_rate(
         deciders.append(decider)
     h.spin_for(0.4)  # still no recorder
     assert sim.phase == 'matching' and not starts and not odom_seen
-    recorder = Recorder(h.context, (1, 2, 3), (1, 2))
+    recorder = Recorder(h.context, (1, 2, 3), (1, 2), setpoints=False)
     h.add(recorder.node)
+    # The recorder node exists and records odometry, but not the setpoints yet: a mission
+    # started now would lose the first setpoints from the bag.
+    h.spin_for(0.4)
+    assert sim.phase == 'matching' and not starts and not odom_seen
+    recorder.subscribe_setpoints()
     assert h.spin_until(lambda: sim.done, 60.0)
     assert h.spin_until(lambda: recorder.sim_counters().get('tick') == '100', 5.0)
     assert h.spin_until(lambda: recorder.has_all(2 * NS), 5.0)
