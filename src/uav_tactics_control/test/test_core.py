@@ -147,3 +147,55 @@ def test_config_validation() -> None:
     assert cfg.q_formation == (1.0, 1.0, 1.0, 1.0)
     with pytest.raises(ValueError, match='uav_id must be an int >= 1'):
         UavControlCore(0, MODEL, ControlConfig(), mission())
+
+
+def test_predict_state_follows_the_model_under_the_last_setpoint() -> None:
+    core = UavControlCore(1, MODEL, ControlConfig(), mission())
+    own = (1.0, 2.0, 0.3, -0.1, 1.0)
+    # before any setpoint: constant velocity; z is carried through
+    assert core.predict_state(own, 0.02) == pytest.approx((1.006, 1.998, 0.3, -0.1, 1.0))
+    # no age, an age below 0.5 ms, a non-finite age or state: unchanged (lockstep: bit-identical)
+    for age in (0.0, 0.0004, -0.01, math.nan):
+        assert core.predict_state(own, age) == own
+    assert core.predict_state((math.nan, 2.0, 0.3, -0.1), 0.02)[1:] == (2.0, 0.3, -0.1)
+    sp = core.inner_tick(0.0, own)
+    expected = MODEL.step(np.array([own[:4]]), np.array([sp[:2]]), 0.021)[0]
+    # the age is rounded to 1 ms (the ZOH matrices are cached per step)
+    assert core.predict_state(own, 0.0213)[:4] == pytest.approx(tuple(expected), abs=1e-12)
+
+
+def _encircle_with_latency(latency_s: float, predict: bool) -> float:
+    """Return UAV1's mean phi_dot error [rad/s] circling a fixed target with a delayed pose."""
+    core = UavControlCore(1, MODEL, ControlConfig(), mission())
+    target = (0.0, 0.0)
+    dt = 0.02
+    delay = int(round(latency_s / dt))
+    state = np.array([[0.0, 1.0, -0.15, 0.0]])  # on the circle, at the desired speed
+    history = [state[0].copy()] * (delay + 1)
+    ti = TacticInput(ENCIRCLEMENT, 0.0, target)
+    errors = []
+    for k in range(int(120.0 / dt)):
+        t = k * dt
+        measured = tuple(history[-1 - delay])
+        if predict:
+            measured = core.predict_state(measured, delay * dt)
+        if k % 25 == 0:
+            core.mpc_tick(t, measured, ti, {})
+        sp = core.inner_tick(t, measured)
+        state = MODEL.step(state, np.array([sp[:2]]), dt)
+        history.append(state[0].copy())
+        if t >= 60.0:
+            x, y, vx, vy = state[0]
+            errors.append((x * vy - y * vx) / (x * x + y * y) - 0.15)
+    return float(np.mean(errors))
+
+
+def test_predicting_a_delayed_pose_removes_the_angular_speed_bias() -> None:
+    # A 40 ms old pose (mocap, transport and tick phase): the feedback linearisation's a x term
+    # acts on a position that lags by v * 40 ms, and the circle is flown slower than 0.15 rad/s
+    # (on the HIL emulators: -0.0077 rad/s at about 25 ms, L2's bound is 0.01).
+    # (The loop without latency has its own small bias, -0.0014 rad/s: ZOH of the inner loop.)
+    baseline = _encircle_with_latency(0.0, False)
+    assert abs(baseline) < 0.002
+    assert _encircle_with_latency(0.04, False) - baseline < -0.004
+    assert abs(_encircle_with_latency(0.04, True) - baseline) < 2e-4

@@ -433,6 +433,44 @@ class UavControlCore:
         """Return the last (X_d, Y_d) returned by ``inner_tick``."""
         return self._last_setpoint
 
+    def predict_state(self, own_state: Sequence[float], age_s: float) -> tuple[float, ...]:
+        """
+        Return the own state predicted ``age_s`` past its measurement (latency compensation).
+
+        The odometry that a tick uses was measured ``age_s`` earlier (mocap exposure, transport,
+        the phase of the tick against the frames: about 10-30 ms in the lab, 0 in lockstep). A
+        position that lags by ``v age_s`` biases the feedback linearisation, ``a_x x`` and
+        ``a_y y`` of S-11: on the HIL emulators UAV1 circled 5 % slower than 0.15 rad/s, with
+        a ripple at twice the revolution rate from ``a_x != a_y``. Choice (SPEC leaves it
+        open): predict with the plant model (S-1) under the last set-point, which the vehicle
+        has held since; before any set-point, at constant velocity. ``age_s`` is rounded to
+        1 ms (the model's ZOH matrices are cached per step) and below 0.5 ms nothing changes,
+        so lockstep runs stay bit-identical.
+
+        Parameters
+        ----------
+        own_state : sequence of float
+            [x, y, vx, vy(, z)] [m, m/s] at the measurement.
+        age_s : float
+            Time from the measurement to the tick [s]; not finite or < 0.5 ms: no prediction.
+
+        Returns
+        -------
+        tuple of float
+            The state in the same layout (z unchanged).
+
+        """
+        step_s = round(float(age_s), 3)
+        state = tuple(float(v) for v in own_state)
+        if not (step_s > 0.0 and math.isfinite(step_s)) or not all(map(math.isfinite, state[:4])):
+            return state
+        x, y, vx, vy = state[:4]
+        sp = self._last_setpoint
+        if sp is None:
+            return (x + vx * step_s, y + vy * step_s, vx, vy) + state[4:]
+        nxt = self.model.step(np.array([[x, y, vx, vy]]), np.array([[sp[0], sp[1]]]), step_s)[0]
+        return (float(nxt[0]), float(nxt[1]), float(nxt[2]), float(nxt[3])) + state[4:]
+
     @property
     def formation_mpc(self) -> FormationMpc:
         """Return the formation LMPC (benchmarks, tests)."""

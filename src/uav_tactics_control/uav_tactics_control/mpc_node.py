@@ -185,6 +185,7 @@ class MpcControllerNode(Node):
         self._inner_rate_hz = inner_rate_hz
         self._inner_dt_ns = int(round(_NS / inner_rate_hz))
         self._odom_timeout_ns = int(round(p['odom_timeout_s'] * _NS))
+        self._predict_odometry = bool(p['predict_odometry'])
         self._target_timeout_ns = int(round(
             (p['target_timeout_s'] or scenario.decision.target_timeout_s) * _NS))
         self._land_descent_mps = p['land_descent_mps']
@@ -332,6 +333,10 @@ class MpcControllerNode(Node):
             ('odom_timeout_s', 0.1, 'Own odometry older than this puts the controller in '
              'MODE_FAILSAFE (REASON_ODOM_STALE) within one inner-loop tick; peer odometry '
              'older than this is not used [s]', 0.005, 10.0, ''),
+            ('predict_odometry', True, 'Predict the own odometry from its stamp to the tick '
+             'time with the plant model under the last setpoint (latency compensation: mocap, '
+             'transport, tick phase; the age is 0 in lockstep, so lockstep runs do not change) '
+             '[-]', None, None, ''),
             ('target_timeout_s', 0.0, 'Keep the last TacticDecision (tactic, target estimate) of '
              'a silent decision node this long (0 = the scenario decision.target_timeout_s) '
              '[s]', 0.0, 1000.0, ''),
@@ -664,6 +669,8 @@ class MpcControllerNode(Node):
                 if not self._solver_hold:
                     core.release_hold()
             t_s = 1e-9 * (tick_ns - start_ns)
+            if self._predict_odometry:
+                state = core.predict_state(state, age_s)
             if self._mpc_due(tick_ns, start_ns) or core.last_output is None:
                 self._out = self._mpc_tick(t_s, tick_ns, state)
                 publish_state = True
