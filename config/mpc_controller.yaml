@@ -11,6 +11,7 @@
     inner_rate_hz: 0.0             # 0 = the scenario's timing.inner_rate_hz (50 Hz)
     odom_timeout_s: 0.1            # 5 inner-loop ticks at 50 Hz (MRS UAV system practice: ~0.1 s)
     predict_odometry: true         # latency compensation; the age is 0 in lockstep
+    setpoint_latency_s: 0.0        # the sim applies a setpoint at its tick
     target_timeout_s: 0.0          # 0 = the scenario's decision.target_timeout_s
     land_descent_mps: 0.2
     emergency_descent_mps: 0.3

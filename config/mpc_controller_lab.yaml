@@ -13,6 +13,7 @@
     inner_rate_hz: 0.0             # 0 = the scenario's timing (50 Hz, the Gumstix setpoint stream)
     odom_timeout_s: 0.1            # Motive streams at >= 100 Hz; 0.1 s = 10 lost frames (MRS practice)
     predict_odometry: true         # the pose is ~10-30 ms old at a tick: predict it to the tick (S-1)
+    setpoint_latency_s: 0.015      # driver link tick (50 Hz: 10 ms mean wait) + transport + Gumstix loop
     target_timeout_s: 0.0          # 0 = the scenario's decision.target_timeout_s
     land_descent_mps: 0.2          # a gentle landing of a Qball-X4 from 1 m in 5 s
     emergency_descent_mps: 0.3

@@ -164,25 +164,34 @@ def test_predict_state_follows_the_model_under_the_last_setpoint() -> None:
     assert core.predict_state(own, 0.0213)[:4] == pytest.approx(tuple(expected), abs=1e-12)
 
 
-def _encircle_with_latency(latency_s: float, predict: bool) -> float:
-    """Return UAV1's mean phi_dot error [rad/s] circling a fixed target with a delayed pose."""
+def _encircle_with_latency(pose_latency_s: float, setpoint_latency_s: float,
+                           predict_s: float | None) -> float:
+    """
+    Return UAV1's mean phi_dot error [rad/s] circling a fixed target in a delayed loop.
+
+    The controller sees a pose ``pose_latency_s`` old, the vehicle applies each setpoint
+    ``setpoint_latency_s`` late, and with ``predict_s`` the pose is predicted that far.
+    """
     core = UavControlCore(1, MODEL, ControlConfig(), mission())
     target = (0.0, 0.0)
     dt = 0.02
-    delay = int(round(latency_s / dt))
+    d_in = int(round(pose_latency_s / dt))
+    d_out = int(round(setpoint_latency_s / dt))
     state = np.array([[0.0, 1.0, -0.15, 0.0]])  # on the circle, at the desired speed
-    history = [state[0].copy()] * (delay + 1)
+    history = [state[0].copy()] * (d_in + 1)
     ti = TacticInput(ENCIRCLEMENT, 0.0, target)
+    setpoints: list[tuple[float, ...]] = []
     errors = []
     for k in range(int(120.0 / dt)):
         t = k * dt
-        measured = tuple(history[-1 - delay])
-        if predict:
-            measured = core.predict_state(measured, delay * dt)
+        measured = tuple(history[-1 - d_in])
+        if predict_s is not None:
+            measured = core.predict_state(measured, predict_s)
         if k % 25 == 0:
             core.mpc_tick(t, measured, ti, {})
-        sp = core.inner_tick(t, measured)
-        state = MODEL.step(state, np.array([sp[:2]]), dt)
+        setpoints.append(core.inner_tick(t, measured))
+        applied = setpoints[max(0, len(setpoints) - 1 - d_out)]
+        state = MODEL.step(state, np.array([applied[:2]]), dt)
         history.append(state[0].copy())
         if t >= 60.0:
             x, y, vx, vy = state[0]
@@ -195,7 +204,12 @@ def test_predicting_a_delayed_pose_removes_the_angular_speed_bias() -> None:
     # acts on a position that lags by v * 40 ms, and the circle is flown slower than 0.15 rad/s
     # (on the HIL emulators: -0.0077 rad/s at about 25 ms, L2's bound is 0.01).
     # (The loop without latency has its own small bias, -0.0014 rad/s: ZOH of the inner loop.)
-    baseline = _encircle_with_latency(0.0, False)
+    baseline = _encircle_with_latency(0.0, 0.0, None)
     assert abs(baseline) < 0.002
-    assert _encircle_with_latency(0.04, False) - baseline < -0.004
-    assert abs(_encircle_with_latency(0.04, True) - baseline) < 2e-4
+    assert _encircle_with_latency(0.04, 0.0, None) - baseline < -0.004
+    assert abs(_encircle_with_latency(0.04, 0.0, 0.04) - baseline) < 2e-4
+    # A setpoint applied 20 ms late biases the same way; predicting the pose only to the tick
+    # leaves that part, predicting it to when the setpoint is applied removes it.
+    assert _encircle_with_latency(0.02, 0.02, None) - baseline < -0.004
+    assert _encircle_with_latency(0.02, 0.02, 0.02) - baseline < -0.002
+    assert abs(_encircle_with_latency(0.02, 0.02, 0.04) - baseline) < 2e-4

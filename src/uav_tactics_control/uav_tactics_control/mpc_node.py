@@ -186,6 +186,7 @@ class MpcControllerNode(Node):
         self._inner_dt_ns = int(round(_NS / inner_rate_hz))
         self._odom_timeout_ns = int(round(p['odom_timeout_s'] * _NS))
         self._predict_odometry = bool(p['predict_odometry'])
+        self._setpoint_latency_s = float(p['setpoint_latency_s'])
         self._target_timeout_ns = int(round(
             (p['target_timeout_s'] or scenario.decision.target_timeout_s) * _NS))
         self._land_descent_mps = p['land_descent_mps']
@@ -337,6 +338,9 @@ class MpcControllerNode(Node):
              'time with the plant model under the last setpoint (latency compensation: mocap, '
              'transport, tick phase; the age is 0 in lockstep, so lockstep runs do not change) '
              '[-]', None, None, ''),
+            ('setpoint_latency_s', 0.0, 'With predict_odometry: predict this much further, to '
+             "when the vehicle applies the setpoint (the lab: the driver's link period and "
+             'the Gumstix loop; 0 in the sim, which applies it at the tick) [s]', 0.0, 0.5, ''),
             ('target_timeout_s', 0.0, 'Keep the last TacticDecision (tactic, target estimate) of '
              'a silent decision node this long (0 = the scenario decision.target_timeout_s) '
              '[s]', 0.0, 1000.0, ''),
@@ -670,7 +674,7 @@ class MpcControllerNode(Node):
                     core.release_hold()
             t_s = 1e-9 * (tick_ns - start_ns)
             if self._predict_odometry:
-                state = core.predict_state(state, age_s)
+                state = core.predict_state(state, age_s + self._setpoint_latency_s)
             if self._mpc_due(tick_ns, start_ns) or core.last_output is None:
                 self._out = self._mpc_tick(t_s, tick_ns, state)
                 publish_state = True
