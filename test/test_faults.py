@@ -106,6 +106,27 @@ def test_failsafe_timing_is_judged_against_the_odometry_timeout() -> None:
     assert not next(c for c in checks if c.name == 'uav2.failsafe_ends').passed
 
 
+def test_on_hil_the_failsafe_end_is_judged_from_the_odometry_arrival() -> None:
+    # Real time: the returning pose (stamped at its exposure, 15.50 s) arrives 12 ms later and
+    # the controller leaves failsafe at its next tick, 25 ms after the stamp.
+    run = _run_with_dropout(15.10, 15.525)
+    o = run.odom[2]
+    o['recv'] = o['t'] + 0.012
+    checks, _, ttr = faults._timeout_checks(run, [2], 15.0, 15.5, 0.1, 0.02)
+    assert not next(c for c in checks if c.name == 'uav2.failsafe_ends').passed
+    checks, _, ttr = faults._timeout_checks(run, [2], 15.0, 15.5, 0.1, 0.02, arrival=True)
+    end = next(c for c in checks if c.name == 'uav2.failsafe_ends')
+    assert end.passed and 'received at 15.5120 s' in end.detail, end
+    assert ttr == pytest.approx(0.025)
+    run2 = _run_with_dropout(15.10, 15.56)  # 60 ms after the stamp, 15 ms after the arrival
+    run2.odom[2]['recv'] = run2.odom[2]['t'] + 0.045
+    checks, _, _ = faults._timeout_checks(run2, [2], 15.0, 15.5, 0.1, 0.02, arrival=True)
+    assert next(c for c in checks if c.name == 'uav2.failsafe_ends').passed
+    run2.odom[2]['recv'] = run2.odom[2]['t'] + 0.010  # 50 ms after the arrival: too late
+    checks, _, _ = faults._timeout_checks(run2, [2], 15.0, 15.5, 0.1, 0.02, arrival=True)
+    assert not next(c for c in checks if c.name == 'uav2.failsafe_ends').passed
+
+
 def test_fault_window_of_a_kill_runs_from_the_kill_to_the_respawn() -> None:
     sc = load_scenario(SCENARIOS / 'fault_kill_controller.yaml')
     summary = {'events': [{'event': 'kill', 't_s': 15.02}, {'event': 'respawn', 't_s': 15.06}]}
