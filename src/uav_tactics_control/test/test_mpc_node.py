@@ -10,6 +10,7 @@ controller's setpoint of every tick (bounded spin loops, never a blind sleep).
 from collections.abc import Iterator
 import math
 from pathlib import Path
+import time
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray
@@ -616,6 +617,28 @@ def test_lab_system_clock_hovers_then_follows_the_mission(
         stamps = [_ns(m.header.stamp) for m in setpoints]
         assert all(b > a for a, b in zip(stamps, stamps[1:]))
         assert np.median(np.diff(stamps)) == pytest.approx(TICK_NS, rel=0.25)
+        # A descheduled process: for 0.2 s the executor does not run while mocap keeps arriving;
+        # then the timer runs first. The tick must use the odometry that has arrived (taken
+        # from the subscription), not declare it stale.
+        n_states = len(states)
+        for _ in range(20):
+            now = clock.now().nanoseconds
+            msg = Odometry()
+            msg.header.stamp = _time(now)
+            msg.header.frame_id = 'world'
+            msg.child_frame_id = f'uav{UAV}/base_link'
+            msg.pose.pose.position.y = 0.3
+            msg.pose.pose.position.z = 1.0
+            msg.pose.pose.orientation.w = 1.0
+            odom_pub.publish(msg)
+            last_ns = now
+            time.sleep(0.01)
+        time.sleep(0.02)
+        node._on_timer()
+        assert node._own is not None and node._own.stamp_ns == last_ns
+        spin_for(lambda: len(states) > n_states, 1.0)
+        assert all(m.mode != ControllerState.MODE_FAILSAFE for m in states[n_states:]), \
+            [(m.mode, m.failsafe_reason) for m in states[n_states:]]
     finally:
         executor.shutdown()
         node.destroy_node()

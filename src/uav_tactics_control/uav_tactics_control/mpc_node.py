@@ -53,6 +53,7 @@ __all__ = ['MpcControllerNode', 'main']
 
 NAN = float('nan')
 _NS = 1_000_000_000
+_ODOM_TAKE_MAX = 64  # at most this many waiting odometry messages are taken before a free tick
 MODE_HOVER = ControllerState.MODE_HOVER
 MODE_FAILSAFE = ControllerState.MODE_FAILSAFE
 REASON_NONE = ControllerState.REASON_NONE
@@ -550,7 +551,29 @@ class MpcControllerNode(Node):
                 self._tick(self._clock_tick_ns)
 
     def _on_timer(self) -> None:
+        self._take_waiting_odometry()
         self._tick(self.get_clock().now().nanoseconds)
+
+    def _take_waiting_odometry(self) -> None:
+        """
+        Take the own odometry that arrived but waits for the executor, before a free tick.
+
+        After the process was descheduled (a loaded host), the executor can run the timer
+        before the subscription that is ready in the same round: the tick then judged odometry
+        that had arrived as stale (measured on the HIL emulators: a false ODOM_STALE failsafe
+        with a 0.171 s old state while the recorder saw no gap). Messages taken here go through
+        the subscription's own callback; the executor then finds none.
+        """
+        handle = self._odom_sub.handle
+        for _ in range(_ODOM_TAKE_MAX):
+            with handle:
+                taken = handle.take_message(Odometry, True)
+            if taken is None:
+                return
+            if self._timing is not None:
+                self._on_odom_timed(taken[0], taken[1] or {})
+            else:
+                self._on_odom(taken[0])
 
     def _on_clock_tick(self, now_ns: int) -> None:
         """Answer the clock's tick in lockstep only when the own odometry is stale."""
