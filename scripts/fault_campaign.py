@@ -21,6 +21,7 @@ import subprocess
 import sys
 import time
 
+from uav_tactics_control.scenario import load_scenario
 from uav_tactics_tools.fault_hil import start_gumstix_faults
 from uav_tactics_tools.faults import (analyse, fallback_rulebase, is_hil, load_outcome,
                                       prepare_fault_run, scenario_names, write_table)
@@ -67,7 +68,9 @@ HEADER = (
     '(`./scripts/test --full`): every sim-tier fault runs in full on the sim (lockstep, '
     'deterministic) and on the HIL emulators (`launch_lab.py --hil`: fake_motive, qball_driver '
     'and fake_gumstix per UAV on 127.0.0.1, real time, so load sensitive; a mocap dropout is '
-    "fake_motive's `CTL untrack` / `CTL track`, judged on the odometry gap it makes), the "
+    "fake_motive's `CTL untrack` / `CTL track`, judged on the odometry gap it makes, and the "
+    "failsafe's end is bounded from the returning pose's arrival; composed, `--compose all`, "
+    'except where a node is killed: a process per node saturates the 2 cores), the '
     'Gumstix link drop on the HIL emulators only. In lockstep the sim waits for a dropped-out '
     "controller's answers from the first tick past its 0.1 s odometry timeout on, so the "
     'failsafe tick is fixed by the stamps even when every mocap is lost. Regenerate: '
@@ -113,6 +116,21 @@ def _shifted_lab_config(root: Path, offset: int, folder: Path) -> Path:
     return path
 
 
+def hil_compose(scenario_file: Path) -> str:
+    """
+    Return the ``--compose`` of a HIL run: ``all``, or ``none`` if the scenario kills a node.
+
+    On this 2-core host the HIL emulators share the cores with the lab graph: with a process
+    per node a paper_lab HIL run used 1.86 of the 2 cores (127 CPU-s in 68 s), and the
+    real-time timing it is judged on suffered (timer ticks 30 ms late, 0.1 s gaps in a
+    controller's odometry); composed (mpc_controller, tactic_decision and the recorder in one
+    process, qball_driver and the emulators apart) it used 1.08 (70 CPU-s in 65 s). A kill
+    fault needs the killed node in a process of its own (the launcher refuses it composed).
+    """
+    sc = load_scenario(scenario_file)
+    return 'none' if any(f.kind == 'kill_node' for f in sc.faults) else 'all'
+
+
 def run_one(name: str, out: Path, short: bool, hil: bool, port_offset: int = 0) -> int:
     """Run and judge one scenario in this process; return 0 when it passes."""
     from uav_tactics_tools import runner
@@ -126,7 +144,7 @@ def run_one(name: str, out: Path, short: bool, hil: bool, port_offset: int = 0) 
                   if hil and port_offset else None)
     options = LaunchOptions(scenario=str(scen), run_dir=run_dir, duration_s=duration,
                             record_dir=run_dir / 'bag', lab=hil, hil=hil,
-                            lab_config=lab_config)
+                            lab_config=lab_config, compose=hil_compose(scen) if hil else 'none')
     try:
         plan = prepare_fault_run(options, root)
         env = network_environment(root)

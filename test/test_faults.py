@@ -51,6 +51,11 @@ def test_every_fault_of_issue_7_has_a_scenario() -> None:
     for name in hil:  # the lab arena: the lab drivers clamp every setpoint to it
         sc = load_scenario(SCENARIOS / f'{name}.yaml')
         assert sc.arena.x_m == (-2.5, 2.5) and sc.arena.y_m == (-1.5, 1.5), name
+        # composed on the HIL emulators (2 cores), but a kill needs its node's own process
+        kills = any(f.kind == 'kill_node' for f in sc.faults)
+        expected = 'none' if kills else 'all'
+        assert fault_campaign.hil_compose(SCENARIOS / f'{name}.yaml') == expected, name
+    assert fault_campaign.hil_compose(SCENARIOS / 'fault_hil_kill_controller.yaml') == 'none'
     durations = sorted({f.duration_s for _, f in kinds['mocap_dropout'] if len(f.uav_ids) == 1})
     assert durations == [0.5, 3.0]
     assert any(not f.uav_ids and f.duration_s == 2.0 for _, f in kinds['mocap_dropout'])
