@@ -167,7 +167,12 @@ class FakeMotive:
         self._replay_modeldef: bytes | None = None
         self._t0 = time.monotonic()
         for body_id, name in args.body:
-            self._bodies[body_id] = Body(body_id, name, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0))
+            # Untracked until its fake_gumstix sends the first pose: Motive never reports a body
+            # it has not seen, and a body reported tracked at the origin made a driver latch
+            # its start-up hold there and fly the vehicle to (0, 0) (a composed HIL run, whose
+            # drivers were up before the emulated vehicles' first poses).
+            self._bodies[body_id] = Body(body_id, name, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0),
+                                         tracked=False)
         for body_id, position, velocity in args.target:
             self._bodies[body_id] = Body(
                 body_id, f'target{body_id}', enu_to_motive_position(position, args.up_axis),

@@ -9,6 +9,7 @@ from typing import Callable
 
 import pytest
 from qball_driver.emulator_process import EmulatorProcess
+from qball_driver.fake_motive import encode_pose
 from qball_driver.gumstix import GumstixLayout, GumstixLink, GumstixLinkConfig
 from qball_driver.motive_frame import (
     enu_to_motive_position, enu_to_motive_quaternion, motive_to_enu_position,
@@ -199,7 +200,14 @@ def test_fake_motive_untracked_flag_and_sigusr1_toggle() -> None:
             assert wait_for(lambda: client.latest(2) is not None, 10.0)
             body = client.latest(2).body
             assert not body.tracking_valid and body.params == 0
-            assert client.latest(1).body.tracking_valid
+            # A vehicle's body is untracked (no pose at the origin) until its first pose.
+            assert wait_for(lambda: client.latest(1) is not None, 10.0)
+            assert not client.latest(1).body.tracking_valid
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+                sock.sendto(encode_pose(1, (0.5, 1.0, -0.5), (0.0, 0.0, 0.0, 1.0)),
+                            (LOOPBACK, motive.ready['pose_port']))
+            assert wait_for(lambda: client.latest(1).body.tracking_valid, 10.0)
+            assert client.latest(1).body.position == (0.5, 1.0, -0.5)
             timeouts = client.stats().stream_timeouts
             os.kill(motive.pid, signal.SIGUSR1)
             assert motive.wait_event(lambda e: e.get('on') is False, 5.0) is not None
@@ -223,7 +231,7 @@ def test_emulators_refuse_non_loopback_and_bad_arguments() -> None:
 
 
 def test_fake_motive_moves_a_timed_pose_to_the_frames_exposure_instant() -> None:
-    from qball_driver.fake_motive import build_parser, encode_pose, FakeMotive
+    from qball_driver.fake_motive import build_parser, FakeMotive
     from qball_driver.natnet import parse_packet, Version
     args = build_parser().parse_args(['--command-port', '0', '--pose-port', '0',
                                       '--up-axis', 'z', '--latency-ms', '5'])
