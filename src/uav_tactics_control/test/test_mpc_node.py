@@ -589,20 +589,23 @@ def test_lab_system_clock_hovers_then_follows_the_mission(
                                  CONTROLLER_STATE_QOS)
         clock = peer.get_clock()
 
+        def mocap_pose(now: int) -> Odometry:
+            msg = Odometry()
+            msg.header.stamp = _time(now)
+            msg.header.frame_id = 'world'
+            msg.child_frame_id = f'uav{UAV}/base_link'
+            msg.pose.pose.position.y = 0.3
+            msg.pose.pose.position.z = 1.0
+            msg.pose.pose.orientation.w = 1.0
+            return msg
+
         def spin_for(condition, timeout_s: float = WAIT_S) -> bool:
             end = clock.now().nanoseconds + int(timeout_s * 1e9)
             next_odom = 0
             while not condition() and clock.now().nanoseconds < end:
                 now = clock.now().nanoseconds
                 if now >= next_odom:  # mocap at 100 Hz, stamped with the system clock
-                    msg = Odometry()
-                    msg.header.stamp = _time(now)
-                    msg.header.frame_id = 'world'
-                    msg.child_frame_id = f'uav{UAV}/base_link'
-                    msg.pose.pose.position.y = 0.3
-                    msg.pose.pose.position.z = 1.0
-                    msg.pose.pose.orientation.w = 1.0
-                    odom_pub.publish(msg)
+                    odom_pub.publish(mocap_pose(now))
                     next_odom = now + 10_000_000
                 executor.spin_once(timeout_sec=0.005)
             return condition()
@@ -622,16 +625,8 @@ def test_lab_system_clock_hovers_then_follows_the_mission(
         # from the subscription), not declare it stale.
         n_states = len(states)
         for _ in range(20):
-            now = clock.now().nanoseconds
-            msg = Odometry()
-            msg.header.stamp = _time(now)
-            msg.header.frame_id = 'world'
-            msg.child_frame_id = f'uav{UAV}/base_link'
-            msg.pose.pose.position.y = 0.3
-            msg.pose.pose.position.z = 1.0
-            msg.pose.pose.orientation.w = 1.0
-            odom_pub.publish(msg)
-            last_ns = now
+            last_ns = clock.now().nanoseconds
+            odom_pub.publish(mocap_pose(last_ns))
             time.sleep(0.01)
         time.sleep(0.02)
         node._on_timer()
