@@ -911,13 +911,17 @@ def _default_models_file() -> str | None:
     return None if found is None else str(found)
 
 
+# Exit status on a configuration error, as qball_driver, the sim and argparse use it.
+EXIT_CONFIG = 2
+
+
 def main(args: list[str] | None = None) -> int:
-    """Run one mpc_controller node until shutdown (Jazzy idiom, STYLE.md §0.1)."""
+    """Run one mpc_controller node until shutdown; return 2 (EXIT_CONFIG) on a bad config."""
     try:
         rclpy.init(args=args)
     except RuntimeError as exc:  # rcl refused the arguments (e.g. a broken --params-file)
         print(f'mpc_controller: invalid arguments: {exc}', file=sys.stderr)
-        return 1
+        return EXIT_CONFIG
     node = None
     status = 0
     try:
@@ -928,7 +932,7 @@ def main(args: list[str] | None = None) -> int:
     except (ScenarioError, ValueError, FileNotFoundError, InvalidParameterTypeException,
             InvalidParameterValueException) as exc:
         print(f'mpc_controller: {exc}', file=sys.stderr)
-        status = 1
+        status = EXIT_CONFIG
     finally:
         if node is not None:
             node.destroy_node()

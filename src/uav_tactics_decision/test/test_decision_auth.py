@@ -334,7 +334,7 @@ def test_executable_refuses_to_start_with_one_line(tmp_path, rulebase_file):
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
-    assert proc.returncode == 1
+    assert proc.returncode == 2
     lines = [line for line in err.splitlines() if line.strip()]
     assert lines == [f'tactic_decision: {tmp_path / "nokeys.yaml"}: cannot read the key file: '
                      'No such file or directory'], err

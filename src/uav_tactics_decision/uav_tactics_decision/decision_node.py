@@ -941,13 +941,17 @@ class TacticDecisionNode(Node):
         self._counters.publish(level=level)
 
 
+# Exit status on a configuration error, as qball_driver, the sim and argparse use it.
+EXIT_CONFIG = 2
+
+
 def main(args: list[str] | None = None) -> int:
-    """Run the tactic_decision node; return 1 when its configuration is invalid."""
+    """Run the tactic_decision node; return 2 (EXIT_CONFIG) when its configuration is invalid."""
     try:
         rclpy.init(args=args)
     except RuntimeError as exc:  # rcl refused the arguments (e.g. a broken --params-file)
         print(f'tactic_decision: invalid arguments: {exc}', file=sys.stderr)
-        return 1
+        return EXIT_CONFIG
     node = None
     status = 0
     try:
@@ -957,7 +961,7 @@ def main(args: list[str] | None = None) -> int:
         pass
     except (ValueError, ParameterException) as exc:  # ScenarioError, RuleBaseError, AuthError,
         print(f'tactic_decision: {exc}', file=sys.stderr)  # a bad uav_id or parameter: refuse
-        status = 1
+        status = EXIT_CONFIG
     finally:
         if node is not None:
             node.destroy_node()
