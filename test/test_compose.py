@@ -241,7 +241,7 @@ def test_a_bad_node_configuration_gives_its_own_message_and_status(tmp_path: Pat
                 '--params-file', str(params), '--params-file', str(bad)]
     lib = ROOT / 'install' / 'lib'
     for args, exe, status in (
-            (decision, lib / 'uav_tactics_decision' / 'tactic_decision', 1),
+            (decision, lib / 'uav_tactics_decision' / 'tactic_decision', 2),
             (['--ros-args', '-r', '__node:=sim', '--params-file', str(params), '-p',
               'speed:=0.0'], lib / 'qball_driver' / 'sim', 2)):
         kind = exe.name
@@ -255,7 +255,7 @@ def test_a_bad_node_configuration_gives_its_own_message_and_status(tmp_path: Pat
     assert 'speed out of range' in res.stdout  # the last one: the sim's
     res = _run([sys.executable, str(HOST), '--node', 'mpc_controller', '--ros-args',
                 '--params-file', str(tmp_path / 'nowhere.yaml')], 120.0, _env(8))
-    assert res.returncode == 1, res.stdout
+    assert res.returncode == 2, res.stdout
     assert 'mpc_controller: invalid arguments: ' in res.stdout
     res = _run([sys.executable, str(HOST), '--node', 'planner'], 60.0, _env(8))
     assert res.returncode == 2 and 'compose_host: --node needs a kind' in res.stdout

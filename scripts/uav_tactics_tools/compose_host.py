@@ -80,9 +80,9 @@ KINDS: dict[str, NodeKind] = {
     'sim': NodeKind('qball_driver.sim_node', 'SimNode', _sim_errors,
                     'sim: invalid configuration: {exc}', 2),
     'mpc_controller': NodeKind('uav_tactics_control.mpc_node', 'MpcControllerNode', _mpc_errors,
-                               'mpc_controller: {exc}', 1),
+                               'mpc_controller: {exc}', 2),
     'tactic_decision': NodeKind('uav_tactics_decision.decision_node', 'TacticDecisionNode',
-                                _decision_errors, 'tactic_decision: {exc}', 1),
+                                _decision_errors, 'tactic_decision: {exc}', 2),
     'recorder': NodeKind('uav_tactics_tools.recorder_node', 'RecorderNode', _recorder_errors,
                          'recorder: error: {exc}', 2),
 }
