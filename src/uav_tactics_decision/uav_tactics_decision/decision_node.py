@@ -771,12 +771,6 @@ class TacticDecisionNode(Node):
         others_on_own_topic = self.count_publishers(self._tactic_pub.topic_name) > 1
         ready = state is not None and (self._previous_own is not None
                                        or not others_on_own_topic)
-        if ready and self._previous_own is not None:
-            # A restart: the peers have decided before, and their last TacticDecisions are
-            # latched. Without them the capacity rule sees a free target (the soak: UAV1
-            # encircling, a respawned UAV3 decision node switched to ENCIRCLEMENT at once).
-            ready = all(self._peers[uid] or sub.get_publisher_count() == 0
-                        for uid, sub in zip(self._peers, self._peer_subs))
         if not ready and waited < self._cfg.relatch_wait_s:
             return False
         prev = self._previous_own
