@@ -22,9 +22,11 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.serialization import serialize_message
+from std_msgs.msg import Header
 from uav_tactics_control.ros_common import (
-    CONTROLLER_STATE_QOS, DIAGNOSTICS_QOS, ODOM_QOS, TACTIC_QOS, TARGET_PACKETS_QOS)
-from uav_tactics_decision.conversions import odom_sample
+    CONTROLLER_STATE_QOS, DIAGNOSTICS_QOS, MISSION_START_QOS, ODOM_QOS, TACTIC_QOS,
+    TARGET_PACKETS_QOS)
+from uav_tactics_decision.conversions import odom_sample, tactic_decision_msg
 from uav_tactics_decision.decision_node import PARAMETERS, TacticDecisionNode
 from uav_tactics_decision.fuzzy import N_RULES, RULE_LABELS
 from uav_tactics_decision.rulebase import RuleBase, save_rulebase
@@ -451,6 +453,58 @@ def test_restart_in_formation_then_switch_then_respawn_overlapping(
     graph.stop(old)
     third = graph.tick(t + 0.5, {1: (17.0, 2.0)}, {1: (20.0, 2.0)})[1]
     assert third.tactic == TacticDecision.ENCIRCLEMENT and third.tactic_since == _stamp(t)
+
+
+def test_respawn_beside_a_latched_encircler_waits_for_the_peers(graph, tmp_path, rulebase_file):
+    # The soak: UAV1 encircles (capacity 1); UAV2's decision node is respawned 2.4 m from the
+    # target, wishing, inside the gate, with its controller in formation. Discovery of UAV1's
+    # publisher takes a while: here UAV1's decision appears only after two ticks of odometry.
+    # A respawned node (the mission has run for more than two decision periods) must wait for
+    # every peer's TacticDecision before its first decision, and then stay in formation; before
+    # this rule it decided at once, saw a free target and switched at its second tick.
+    target = (20.0, 2.0)
+    uavs = {1: (19.0, 2.0), 2: (17.6, 2.0)}
+    scenario = _scenario(tmp_path, uavs, target, max_encirclers=1)
+    start = Header(frame_id='world', stamp=_stamp(1.0))
+    start_pub = graph.harness.create_publisher(Header, '/mission/start', MISSION_START_QOS)
+    start_pub.publish(start)
+    state = ControllerState(uav_id=2, mode=ControllerState.MODE_FORMATION, blend=0.0)
+    state.header.stamp = _stamp(2.5)
+    state.header.frame_id = 'world'
+    state_pub = graph.harness.create_publisher(ControllerState, '/uav2/controller_state',
+                                               CONTROLLER_STATE_QOS)
+    state_pub.publish(state)
+    node = graph.start(2, scenario, rulebase_file, relatch_wait_s=10.0)
+    assert graph.spin_until(
+        lambda: node._mission_start_ns == NS and node._controller_state is not None)
+    own = {2: uavs[2]}
+    tgt = {1: target}
+    early = []
+    for t in (3.0, 3.5):  # UAV1 not discovered yet (1 s of wall time per tick)
+        early.append(graph.spin_until(
+            lambda t=t: graph.answer(2, t) is not None, timeout_s=1.0,
+            every=lambda t=t: [graph.publish_odom('/target1/odom', t, target),
+                               graph.publish_odom('/uav2/odom', t, own[2])]))
+
+    def encircler(t_s: float) -> TacticDecision:
+        return tactic_decision_msg(
+            stamp_ns=int(round(t_s * NS)), uav_id=1, tactic=TacticDecision.ENCIRCLEMENT,
+            tactic_since_ns=NS, wish=True, position_m=(*uavs[1], 1.0), fuzzy_output=0.9,
+            target_id=1, threat=0.2, importance=0.9, distance_m=1.0,
+            target_position_m=(*target, 0.0), target_velocity_mps=(0.0, 0.0, 0.0),
+            target_stamp_ns=int(round(t_s * NS)), encircling_count=1, capacity=1)
+
+    peer_pub = graph.harness.create_publisher(TacticDecision, '/uav1/tactic', TACTIC_QOS)
+    peer_pub.publish(encircler(3.0))
+    out = []
+    for t in (3.5, 4.0, 4.5, 5.0):
+        out.append(graph.tick(t, own, tgt)[2])
+        peer_pub.publish(encircler(t))
+    assert all(m.target_known and m.wish for m in out[1:]), out
+    decided = [(_stamp_s(m.header.stamp), m.tactic) for m in graph.tactics[2]]
+    assert all(tactic == TacticDecision.FORMATION for _, tactic in decided), decided
+    assert early == [False, False], 'decided before hearing UAV1'
+    assert all(m.encircling_count == 1 for m in out[1:]), out
 
 
 def test_receive_fault_drops_every_packet_with_probability_one(graph, tmp_path, rulebase_file):

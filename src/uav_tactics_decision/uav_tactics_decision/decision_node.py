@@ -35,7 +35,11 @@ Restart: before its first decision the node waits (at most ``relatch_wait_s`` of
 its controller's last ControllerState and, if a previous incarnation's TacticDecision is still
 available on its own ``tactic`` topic (both transient local), for that too; MODE_BLENDING or
 MODE_ENCIRCLEMENT, or a previous ENCIRCLEMENT decision, re-latch ENCIRCLEMENT, so a restart
-never un-latches an encircling UAV.
+never un-latches an encircling UAV. A node whose first decision comes more than two decision
+periods after /mission/start (a respawn: every peer has decided by then) also waits for a
+TacticDecision of every other UAV of the scenario (latched by the live peers): a respawned node
+that decided before discovering its peers saw a free target and switched beside a latched
+encircler (the soak). A peer that is not running costs the wait once.
 """
 
 from collections import deque
@@ -266,7 +270,8 @@ PARAMETERS: dict[str, tuple[Any, str, Any]] = {
     'stamp_future_tolerance_s': (1.0, 'A packet stamped later than now + this is rejected [s]',
                                  _float_range(0.0, 60.0)),
     'relatch_wait_s': (2.0, 'Wall time to wait at start for the last state of the controller '
-                       'before the first decision [s]', _float_range(0.0, 60.0)),
+                       'and, after a respawn, for a TacticDecision of every peer before the '
+                       'first decision [s]', _float_range(0.0, 60.0)),
     'lockstep_wait_s': (1.0, 'Lockstep: longest wall time a tick waits for the previous-tick '
                         'decision of an active peer and the sample of t_k of an active target '
                         '[s]', _float_range(0.0, 60.0)),
@@ -384,6 +389,7 @@ class TacticDecisionNode(Node):
         self._previous_own: TacticDecision | None = None
         self._last_decision: PeerRecord | None = None
         self._mission_start_ns = 0
+        self._mission_started = False
         self._pending_tick_ns: int | None = None
         self._pending_since = 0.0
         self._answered_tick_ns: int | None = None
@@ -622,6 +628,7 @@ class TacticDecisionNode(Node):
 
     def _on_mission_start(self, msg: Header) -> None:
         self._mission_start_ns = time_to_ns(msg.stamp)
+        self._mission_started = True
 
     def _on_packet(self, msg: TargetPacket) -> None:
         try:
@@ -771,8 +778,28 @@ class TacticDecisionNode(Node):
         others_on_own_topic = self.count_publishers(self._tactic_pub.topic_name) > 1
         ready = state is not None and (self._previous_own is not None
                                        or not others_on_own_topic)
-        if not ready and waited < self._cfg.relatch_wait_s:
+        # A respawn (the mission has run for more than two decision periods, so every live peer
+        # has decided and its last TacticDecision is latched): wait for every peer of the
+        # scenario, whether its publisher is discovered yet or not. Simplest sound rule: peer
+        # discovery has no end event, and the capacity rule must not see a free target only
+        # because a latched encircler was not discovered yet. A fresh start decides at once
+        # (its peers have not decided yet either).
+        respawn = self._mission_started and now_ns - self._mission_start_ns \
+            > 2 * self._decision_period_ns
+        unheard = [uid for uid, records in self._peers.items() if not records] \
+            if respawn else []
+        if (not ready or unheard) and waited < self._cfg.relatch_wait_s:
             return False
+        if unheard:
+            self.get_logger().warning(
+                f'first decision at {now_ns * 1e-9:.3f} s without a TacticDecision of UAVs '
+                f'{unheard} after {waited:.1f} s (relatch_wait_s): they count as absent')
+        elif respawn:
+            self.get_logger().info(
+                f'first decision at {now_ns * 1e-9:.3f} s after {waited:.2f} s; peers heard: '
+                + ', '.join(f'uav{uid} {"ENCIRCLEMENT" if records[-1].tactic else "FORMATION"}'
+                            f' @ {records[-1].stamp_ns * 1e-9:.3f} s'
+                            for uid, records in self._peers.items()))
         prev = self._previous_own
         encircling_modes = (ControllerState.MODE_BLENDING, ControllerState.MODE_ENCIRCLEMENT)
         latched = ((state is not None and state.mode in encircling_modes)
