@@ -735,6 +735,8 @@ class DecisionGraph:
                                             CONTROLLER_STATE_QOS)
         self.packet_pub = h.create_publisher(TargetPacket, '/target_packets',
                                              TARGET_PACKETS_QOS)
+        self.start_pub = h.create_publisher(Header, '/mission/start', MISSION_START_QOS)
+        self.start_ns = now_ns()
         self.counters = self.node.counters
         self.injector = Injector(self.graph, self.counters, self.keepalive)
         self.last_odom_ns = 0
@@ -875,6 +877,12 @@ PACKET_KINDS = [
     Kind('relay_out_of_range', st.floats(60.0, 1e6).map(
         lambda d: set_fields(relay_position__x=d, hops=1, relay_id=3)), None),
 ]
+DECISION_MISSION_START_KINDS = [
+    Kind('frame_id', wrong_string('world', '').map(lambda s: set_fields(frame_id=s)),
+         ('wrong_frame',)),
+    Kind('stamps_future_or_old', st.one_of(future_stamp_ns(1.0), old_stamp_ns(10.0)).map(
+        lambda t: set_stamp('stamp', t)), None),
+]
 STATE_KINDS = [
     Kind('uav_id', st.sampled_from([0, 1, 3, 99, 65535]).map(lambda i: set_fields(uav_id=i)),
          ('wrong_uav_id',)),
@@ -947,6 +955,24 @@ class TestDecision:
             g.outputs.assert_valid()
         run()
         g.injector.assert_delivered(STATE_KINDS, 'controller_state')
+
+    def test_mission_start(self, decision: DecisionGraph) -> None:
+        g = decision
+
+        def valid() -> Header:
+            msg = Header(frame_id='world')
+            msg.stamp.sec, msg.stamp.nanosec = split_ns(g.start_ns)
+            return msg
+
+        @SETTINGS
+        @given(inputs(DECISION_MISSION_START_KINDS))
+        def run(batch: list[tuple[Kind, Mutation]]) -> None:
+            g.injector.inject('mission/start', g.start_pub.publish, valid, batch)
+            g.start_pub.publish(valid())
+            g.keepalive(force=True)
+            g.outputs.assert_valid()
+        run()
+        g.injector.assert_delivered(DECISION_MISSION_START_KINDS, 'mission/start')
 
     def test_zzz_diagnostics_show_every_rejection_by_cause(self, decision: DecisionGraph) -> None:
         g = decision

@@ -455,19 +455,24 @@ def test_restart_in_formation_then_switch_then_respawn_overlapping(
     assert third.tactic == TacticDecision.ENCIRCLEMENT and third.tactic_since == _stamp(t)
 
 
-def test_respawn_beside_a_latched_encircler_waits_for_the_peers(graph, tmp_path, rulebase_file):
+@pytest.mark.parametrize('mission_start', [True, False], ids=['mission_start', 'no_start_yet'])
+def test_respawn_beside_a_latched_encircler_waits_for_the_peers(
+        graph, tmp_path, rulebase_file, mission_start):
     # The soak: UAV1 encircles (capacity 1); UAV2's decision node is respawned 2.4 m from the
     # target, wishing, inside the gate, with its controller in formation. Discovery of UAV1's
     # publisher takes a while: here UAV1's decision appears only after two ticks of odometry.
     # A respawned node (the mission has run for more than two decision periods) must wait for
     # every peer's TacticDecision before its first decision, and then stay in formation; before
-    # this rule it decided at once, saw a free target and switched at its second tick.
+    # this rule it decided at once, saw a free target and switched at its second tick. In
+    # lockstep sim time is mission time: the rule holds before /mission/start is discovered too
+    # (the soak's second run: a respawned node decided before it).
     target = (20.0, 2.0)
     uavs = {1: (19.0, 2.0), 2: (17.6, 2.0)}
     scenario = _scenario(tmp_path, uavs, target, max_encirclers=1)
-    start = Header(frame_id='world', stamp=_stamp(1.0))
-    start_pub = graph.harness.create_publisher(Header, '/mission/start', MISSION_START_QOS)
-    start_pub.publish(start)
+    if mission_start:
+        start = Header(frame_id='world', stamp=_stamp(1.0))
+        start_pub = graph.harness.create_publisher(Header, '/mission/start', MISSION_START_QOS)
+        start_pub.publish(start)
     state = ControllerState(uav_id=2, mode=ControllerState.MODE_FORMATION, blend=0.0)
     state.header.stamp = _stamp(2.5)
     state.header.frame_id = 'world'
@@ -475,8 +480,8 @@ def test_respawn_beside_a_latched_encircler_waits_for_the_peers(graph, tmp_path,
                                                CONTROLLER_STATE_QOS)
     state_pub.publish(state)
     node = graph.start(2, scenario, rulebase_file, relatch_wait_s=10.0)
-    assert graph.spin_until(
-        lambda: node._mission_start_ns == NS and node._controller_state is not None)
+    assert graph.spin_until(lambda: node._controller_state is not None and (
+        node._mission_start_ns == NS or not mission_start))
     own = {2: uavs[2]}
     tgt = {1: target}
     early = []

@@ -36,10 +36,11 @@ its controller's last ControllerState and, if a previous incarnation's TacticDec
 available on its own ``tactic`` topic (both transient local), for that too; MODE_BLENDING or
 MODE_ENCIRCLEMENT, or a previous ENCIRCLEMENT decision, re-latch ENCIRCLEMENT, so a restart
 never un-latches an encircling UAV. A node whose first decision comes more than two decision
-periods after /mission/start (a respawn: every peer has decided by then) also waits for a
-TacticDecision of every other UAV of the scenario (latched by the live peers): a respawned node
-that decided before discovering its peers saw a free target and switched beside a latched
-encircler (the soak). A peer that is not running costs the wait once.
+periods after /mission/start (lockstep: after sim time 0; a respawn, since every peer has
+decided by then) also waits for a TacticDecision of every other UAV of the scenario (latched by
+the live peers): a respawned node that decided before discovering its peers saw a free target
+and switched beside a latched encircler (the soak). A peer that is not running costs the wait
+once.
 """
 
 from collections import deque
@@ -592,21 +593,27 @@ class TacticDecisionNode(Node):
                     and self._pending_tick_ns != self._answered_tick_ns:
                 self._on_tick()  # the tick may have been waiting for this sample
 
+    @staticmethod
+    def _tactic_problem(uav_id: int, msg: TacticDecision) -> str | None:
+        """Return why a TacticDecision of UAV ``uav_id`` is unusable (a cause), or None."""
+        if msg.uav_id != uav_id:
+            return 'wrong_uav_id'
+        if msg.header.frame_id != 'world':
+            return 'wrong_frame'
+        if not all(math.isfinite(v) for v in point_tuple(msg.position)) \
+                or math.isinf(msg.distance_m):
+            return 'non_finite'
+        if msg.tactic not in (FORMATION, ENCIRCLEMENT):
+            return 'bad_tactic'
+        return None
+
     def _on_peer_tactic(self, uav_id: int, msg: TacticDecision) -> None:
         key = f'uav{uav_id}/tactic'
+        cause = self._tactic_problem(uav_id, msg)
+        if cause is not None:
+            self._reject(key, cause)
+            return
         pos = point_tuple(msg.position)
-        if msg.uav_id != uav_id:
-            self._reject(key, 'wrong_uav_id')
-            return
-        if msg.header.frame_id != 'world':
-            self._reject(key, 'wrong_frame')
-            return
-        if not all(math.isfinite(v) for v in pos) or math.isinf(msg.distance_m):
-            self._reject(key, 'non_finite')
-            return
-        if msg.tactic not in (FORMATION, ENCIRCLEMENT):
-            self._reject(key, 'bad_tactic')
-            return
         self._counters.accept(key)
         self._peers[uav_id].append(PeerRecord(
             time_to_ns(msg.header.stamp), uav_id, bool(msg.wish), float(msg.distance_m),
@@ -623,10 +630,21 @@ class TacticDecisionNode(Node):
         self._controller_state = msg
 
     def _on_own_tactic(self, msg: TacticDecision) -> None:
-        if self._published == 0 and msg.uav_id == self._uav_id:
-            self._previous_own = msg  # a previous incarnation's last decision
+        if self._published:
+            return  # read only before the first decision (this node's own decisions follow)
+        cause = self._tactic_problem(self._uav_id, msg)
+        if cause is not None:
+            self._reject('tactic', cause)
+            return
+        self._counters.accept('tactic')
+        self._previous_own = msg  # a previous incarnation's last decision
 
     def _on_mission_start(self, msg: Header) -> None:
+        # As mpc_controller: frame 'world' or empty; the stamp is mission time 0 (any value).
+        if msg.frame_id not in ('world', ''):
+            self._reject('mission/start', 'wrong_frame')
+            return
+        self._counters.accept('mission/start')
         self._mission_start_ns = time_to_ns(msg.stamp)
         self._mission_started = True
 
@@ -783,9 +801,12 @@ class TacticDecisionNode(Node):
         # scenario, whether its publisher is discovered yet or not. Simplest sound rule: peer
         # discovery has no end event, and the capacity rule must not see a free target only
         # because a latched encircler was not discovered yet. A fresh start decides at once
-        # (its peers have not decided yet either).
-        respawn = self._mission_started and now_ns - self._mission_start_ns \
-            > 2 * self._decision_period_ns
+        # (its peers have not decided yet either). In lockstep sim time is mission time (the
+        # sim's /mission/start is stamped 0), so the rule does not wait for /mission/start,
+        # whose publisher may not be discovered yet either (the soak: a respawned node decided
+        # before it); free-running (ROS time) it needs /mission/start.
+        respawn = (self._lockstep or self._mission_started) \
+            and now_ns - self._mission_start_ns > 2 * self._decision_period_ns
         unheard = [uid for uid, records in self._peers.items() if not records] \
             if respawn else []
         if (not ready or unheard) and waited < self._cfg.relatch_wait_s:
