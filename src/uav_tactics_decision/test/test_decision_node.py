@@ -512,6 +512,52 @@ def test_respawn_beside_a_latched_encircler_waits_for_the_peers(
     assert all(m.encircling_count == 1 for m in out[1:]), out
 
 
+def test_free_running_respawn_waits_for_the_mission_start_and_the_peers(
+        graph, tmp_path, rulebase_file):
+    # The lab case of the test above (ROS time, decision timer): the respawned node's controller
+    # is in formation, so the mission has started; neither /mission/start nor UAV1's decision
+    # is discovered for 1.5 s. The node must wait for both (it cannot tell a respawn from a
+    # fresh start without the start's stamp), then see UAV1 encircling and stay in formation.
+    target = (20.0, 2.0)
+    uavs = {1: (19.0, 2.0), 2: (17.6, 2.0)}
+    scenario = _scenario(tmp_path, uavs, target, max_encirclers=1)
+    clock = graph.harness.get_clock()
+    state = ControllerState(uav_id=2, mode=ControllerState.MODE_FORMATION, blend=0.0)
+    state.header.stamp = clock.now().to_msg()
+    state.header.frame_id = 'world'
+    state_pub = graph.harness.create_publisher(ControllerState, '/uav2/controller_state',
+                                               CONTROLLER_STATE_QOS)
+    state_pub.publish(state)
+    node = graph.start(2, scenario, rulebase_file, relatch_wait_s=10.0, use_sim_time=False)
+    assert graph.spin_until(lambda: node._controller_state is not None)
+    peer_pub = None
+
+    def feed() -> None:
+        now_s = clock.now().nanoseconds * 1e-9
+        graph.publish_odom('/target1/odom', now_s, target)
+        graph.publish_odom('/uav2/odom', now_s, uavs[2])
+        if peer_pub is not None:
+            peer_pub.publish(tactic_decision_msg(
+                stamp_ns=int(round(now_s * NS)), uav_id=1, tactic=TacticDecision.ENCIRCLEMENT,
+                tactic_since_ns=int(round((now_s - 30.0) * NS)), wish=True,
+                position_m=(*uavs[1], 1.0), fuzzy_output=0.9, target_id=1, threat=0.2,
+                importance=0.9, distance_m=1.0, target_position_m=(*target, 0.0),
+                target_velocity_mps=(0.0, 0.0, 0.0), target_stamp_ns=int(round(now_s * NS)),
+                encircling_count=1, capacity=1))
+
+    graph.spin_until(lambda: False, timeout_s=1.5, every=feed)  # nothing discovered yet
+    early = list(graph.tactics[2])
+    start = Header(frame_id='world', stamp=_stamp(clock.now().nanoseconds * 1e-9 - 60.0))
+    start_pub = graph.harness.create_publisher(Header, '/mission/start', MISSION_START_QOS)
+    start_pub.publish(start)
+    peer_pub = graph.harness.create_publisher(TacticDecision, '/uav1/tactic', TACTIC_QOS)
+    assert graph.spin_until(lambda: len(graph.tactics[2]) >= 5, timeout_s=10.0, every=feed)
+    decided = [(m.tactic, m.wish, m.target_known) for m in graph.tactics[2]]
+    assert all(tactic == TacticDecision.FORMATION for tactic, _, _ in decided), decided
+    assert any(wish and known for _, wish, known in decided), decided
+    assert early == [], 'decided before /mission/start and UAV1 were heard'
+
+
 def test_receive_fault_drops_every_packet_with_probability_one(graph, tmp_path, rulebase_file):
     scenario = _scenario(tmp_path, {1: (0.0, 0.0), 2: (0.0, 0.0), 3: (0.0, 0.0)}, (20.0, 2.0))
     graph.start(2, scenario, rulebase_file, fault_packet_loss_probability=1.0)

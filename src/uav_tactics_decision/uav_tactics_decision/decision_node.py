@@ -804,7 +804,11 @@ class TacticDecisionNode(Node):
         # (its peers have not decided yet either). In lockstep sim time is mission time (the
         # sim's /mission/start is stamped 0), so the rule does not wait for /mission/start,
         # whose publisher may not be discovered yet either (the soak: a respawned node decided
-        # before it); free-running (ROS time) it needs /mission/start.
+        # before it); free-running (ROS time) it needs /mission/start: a controller past
+        # MODE_HOVER has had it, so the node waits for it too (bounded like the rest).
+        if not self._lockstep and not self._mission_started and state is not None \
+                and state.mode != ControllerState.MODE_HOVER:
+            ready = False
         respawn = (self._lockstep or self._mission_started) \
             and now_ns - self._mission_start_ns > 2 * self._decision_period_ns
         unheard = [uid for uid, records in self._peers.items() if not records] \
