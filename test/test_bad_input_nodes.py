@@ -25,6 +25,7 @@ import os
 from pathlib import Path
 import threading
 import time
+from typing import Any
 
 from bad_input_support import (BATCH, batch_settings, future_stamp_ns, Graph, HUGE, in_box,
                                inputs_per_kind, INT32_MAX, junk_cdr, nan_or_finite, NON_FINITE,
@@ -583,12 +584,36 @@ def inputs(kinds: list[Kind]) -> st.SearchStrategy[list[tuple[Kind, Mutation]]]:
     return st.lists(one, min_size=BATCH, max_size=BATCH)
 
 
-MISSION_START_KINDS = [
-    Kind('frame_id', wrong_string('world', '').map(lambda s: set_fields(frame_id=s)),
-         ('frame_id',)),
-    Kind('stamps_future_or_old', st.one_of(future_stamp_ns(1.0), old_stamp_ns(10.0)).map(
-        lambda t: set_stamp('stamp', t)), None),
-]
+def mission_start_kinds(frame_cause: str) -> list[Kind]:
+    """Return the /mission/start kinds (a wrong frame is rejected as ``frame_cause``)."""
+    return [
+        Kind('frame_id', wrong_string('world', '').map(lambda s: set_fields(frame_id=s)),
+             (frame_cause,)),
+        Kind('stamps_future_or_old', st.one_of(future_stamp_ns(1.0), old_stamp_ns(10.0)).map(
+            lambda t: set_stamp('stamp', t)), None),
+    ]
+
+
+def fuzz_mission_start(g: Any, kinds: list[Kind], key: str, settle: Callable[[], None]
+                       ) -> None:
+    """Publish bad /mission/start messages of ``kinds``, each followed by the valid one."""
+    def valid() -> Header:
+        msg = Header(frame_id='world')
+        msg.stamp.sec, msg.stamp.nanosec = split_ns(g.start_ns)
+        return msg
+
+    @SETTINGS
+    @given(inputs(kinds))
+    def run(batch: list[tuple[Kind, Mutation]]) -> None:
+        g.injector.inject(key, g.start_pub.publish, valid, batch)
+        g.start_pub.publish(valid())
+        settle()
+        g.outputs.assert_valid()
+    run()
+    g.injector.assert_delivered(kinds, key)
+
+
+MISSION_START_KINDS = mission_start_kinds('frame_id')
 
 
 @pytest.mark.usefixtures('controller')
@@ -638,22 +663,8 @@ class TestController:
         g.injector.assert_delivered(kinds, key)
 
     def test_mission_start(self, controller: ControllerGraph) -> None:
-        g = controller
-
-        def valid() -> Header:
-            msg = Header(frame_id='world')
-            msg.stamp.sec, msg.stamp.nanosec = split_ns(g.start_ns)
-            return msg
-
-        @SETTINGS
-        @given(inputs(MISSION_START_KINDS))
-        def run(batch: list[tuple[Kind, Mutation]]) -> None:
-            g.injector.inject('/mission/start', g.start_pub.publish, valid, batch)
-            g.start_pub.publish(valid())
-            g.graph.spin_for(0.05)
-            g.outputs.assert_valid()
-        run()
-        g.injector.assert_delivered(MISSION_START_KINDS, '/mission/start')
+        fuzz_mission_start(controller, MISSION_START_KINDS, '/mission/start',
+                           lambda: controller.graph.spin_for(0.05))
 
     def test_zz_land_and_emergency_stop_timing(self, controller: ControllerGraph) -> None:
         """Repeated land calls, then repeated /emergency_stop: valid outputs, latched failsafe."""
@@ -877,12 +888,7 @@ PACKET_KINDS = [
     Kind('relay_out_of_range', st.floats(60.0, 1e6).map(
         lambda d: set_fields(relay_position__x=d, hops=1, relay_id=3)), None),
 ]
-DECISION_MISSION_START_KINDS = [
-    Kind('frame_id', wrong_string('world', '').map(lambda s: set_fields(frame_id=s)),
-         ('wrong_frame',)),
-    Kind('stamps_future_or_old', st.one_of(future_stamp_ns(1.0), old_stamp_ns(10.0)).map(
-        lambda t: set_stamp('stamp', t)), None),
-]
+DECISION_MISSION_START_KINDS = mission_start_kinds('wrong_frame')
 STATE_KINDS = [
     Kind('uav_id', st.sampled_from([0, 1, 3, 99, 65535]).map(lambda i: set_fields(uav_id=i)),
          ('wrong_uav_id',)),
@@ -957,22 +963,8 @@ class TestDecision:
         g.injector.assert_delivered(STATE_KINDS, 'controller_state')
 
     def test_mission_start(self, decision: DecisionGraph) -> None:
-        g = decision
-
-        def valid() -> Header:
-            msg = Header(frame_id='world')
-            msg.stamp.sec, msg.stamp.nanosec = split_ns(g.start_ns)
-            return msg
-
-        @SETTINGS
-        @given(inputs(DECISION_MISSION_START_KINDS))
-        def run(batch: list[tuple[Kind, Mutation]]) -> None:
-            g.injector.inject('mission/start', g.start_pub.publish, valid, batch)
-            g.start_pub.publish(valid())
-            g.keepalive(force=True)
-            g.outputs.assert_valid()
-        run()
-        g.injector.assert_delivered(DECISION_MISSION_START_KINDS, 'mission/start')
+        fuzz_mission_start(decision, DECISION_MISSION_START_KINDS, 'mission/start',
+                           lambda: decision.keepalive(force=True))
 
     def test_zzz_diagnostics_show_every_rejection_by_cause(self, decision: DecisionGraph) -> None:
         g = decision

@@ -118,7 +118,13 @@ def test_every_scenario_passes_its_criteria_in_full(tmp_path: Path, name: str) -
 @pytest.mark.full
 @needs_rulebase
 def test_paper_lab_hil_passes_its_criteria_in_full(tmp_path: Path) -> None:
-    m = mission(tmp_path, 'paper_lab', '--hil', lab=True, timeout_s=900.0)
+    # Composed, as the README advises on a small ground station: with a process per node the
+    # HIL graph takes 1.9 of this machine's 2 cores: L2's angular speed (bound 0.01 rad/s)
+    # failed in 3 of 5 attempts (0.0119-0.0128 rad/s, descheduled controllers) and a 4th
+    # ended with a driver that needed SIGKILL at shutdown. The default
+    # deployment (a process per node) is exercised on HIL by the short run above and by the
+    # kill scenario of the HIL fault tier.
+    m = mission(tmp_path, 'paper_lab', '--hil', '--compose', 'all', lab=True, timeout_s=900.0)
     assert m['rc'] == 0, m['out'][-4000:]
     rc, doc, _ = report(m['bag'])
     assert rc == 0 and doc['all_pass'], failed(doc)

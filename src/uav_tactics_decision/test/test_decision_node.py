@@ -373,6 +373,28 @@ def test_each_bad_packet_is_rejected_and_counted(graph, tmp_path, rulebase_file)
     assert decision.target_known and math.isfinite(decision.fuzzy_output)
 
 
+def _publish_state(graph: Graph, uav_id: int, mode: int, stamp: Time,
+                   blend: float = 0.0) -> None:
+    """Publish a latched ControllerState of UAV ``uav_id`` (the harness keeps the publisher)."""
+    state = ControllerState(uav_id=uav_id, mode=mode, blend=blend)
+    state.header.stamp = stamp
+    state.header.frame_id = 'world'
+    pub = graph.harness.create_publisher(ControllerState, f'/uav{uav_id}/controller_state',
+                                         CONTROLLER_STATE_QOS)
+    pub.publish(state)
+
+
+def _encircler(t_s: float, position: tuple[float, float],
+               target: tuple[float, float]) -> TacticDecision:
+    """Return UAV1's TacticDecision of t_s: encircling target 1 (capacity 1) since 1 s."""
+    return tactic_decision_msg(
+        stamp_ns=int(round(t_s * NS)), uav_id=1, tactic=TacticDecision.ENCIRCLEMENT,
+        tactic_since_ns=NS, wish=True, position_m=(*position, 1.0), fuzzy_output=0.9,
+        target_id=1, threat=0.2, importance=0.9, distance_m=1.0,
+        target_position_m=(*target, 0.0), target_velocity_mps=(0.0, 0.0, 0.0),
+        target_stamp_ns=int(round(t_s * NS)), encircling_count=1, capacity=1)
+
+
 def test_capacity_one_gate_latch_and_restart(graph, tmp_path, rulebase_file):
     target = (20.0, 2.0)
     start = {1: (12.0, 2.0), 2: (10.0, 2.0), 3: (8.0, 2.0)}  # d = 8, 10, 12 m
@@ -402,12 +424,7 @@ def test_capacity_one_gate_latch_and_restart(graph, tmp_path, rulebase_file):
         assert out[2].encircling_count == 1 and out[1].encircling_count == 1
     # The controller reports the blend (t_s = 2.0 s, t_sm = 5 s: 0.2 at 3.0 s); UAV1's decision
     # node restarts and must re-latch before its first decision.
-    state = ControllerState(uav_id=1, mode=ControllerState.MODE_BLENDING, blend=0.2)
-    state.header.stamp = _stamp(3.0)
-    state.header.frame_id = 'world'
-    state_pub = graph.harness.create_publisher(ControllerState, '/uav1/controller_state',
-                                               CONTROLLER_STATE_QOS)
-    state_pub.publish(state)
+    _publish_state(graph, 1, ControllerState.MODE_BLENDING, _stamp(3.0), 0.2)
     graph.stop(nodes[1])
     # The restarted node waits (up to 10 s of wall time) for the controller's latched state.
     graph.start(1, scenario, rulebase_file, relatch_wait_s=10.0)
@@ -424,12 +441,7 @@ def test_restart_in_formation_then_switch_then_respawn_overlapping(
         graph, tmp_path, rulebase_file):
     # The control case of the re-latch: a controller in formation does not latch anything.
     scenario = _scenario(tmp_path, {1: (17.0, 2.0)}, (20.0, 2.0))
-    state = ControllerState(uav_id=1, mode=ControllerState.MODE_FORMATION, blend=0.0)
-    state.header.stamp = _stamp(3.0)
-    state.header.frame_id = 'world'
-    pub = graph.harness.create_publisher(ControllerState, '/uav1/controller_state',
-                                         CONTROLLER_STATE_QOS)
-    pub.publish(state)
+    _publish_state(graph, 1, ControllerState.MODE_FORMATION, _stamp(3.0))
     graph.start(1, scenario, rulebase_file, relatch_wait_s=5.0)
     t = 3.5
     first = graph.tick(t, {1: (17.0, 2.0)}, {1: (20.0, 2.0)})[1]
@@ -473,12 +485,7 @@ def test_respawn_beside_a_latched_encircler_waits_for_the_peers(
         start = Header(frame_id='world', stamp=_stamp(1.0))
         start_pub = graph.harness.create_publisher(Header, '/mission/start', MISSION_START_QOS)
         start_pub.publish(start)
-    state = ControllerState(uav_id=2, mode=ControllerState.MODE_FORMATION, blend=0.0)
-    state.header.stamp = _stamp(2.5)
-    state.header.frame_id = 'world'
-    state_pub = graph.harness.create_publisher(ControllerState, '/uav2/controller_state',
-                                               CONTROLLER_STATE_QOS)
-    state_pub.publish(state)
+    _publish_state(graph, 2, ControllerState.MODE_FORMATION, _stamp(2.5))
     node = graph.start(2, scenario, rulebase_file, relatch_wait_s=10.0)
     assert graph.spin_until(lambda: node._controller_state is not None and (
         node._mission_start_ns == NS or not mission_start))
@@ -490,21 +497,12 @@ def test_respawn_beside_a_latched_encircler_waits_for_the_peers(
             lambda t=t: graph.answer(2, t) is not None, timeout_s=1.0,
             every=lambda t=t: [graph.publish_odom('/target1/odom', t, target),
                                graph.publish_odom('/uav2/odom', t, own[2])]))
-
-    def encircler(t_s: float) -> TacticDecision:
-        return tactic_decision_msg(
-            stamp_ns=int(round(t_s * NS)), uav_id=1, tactic=TacticDecision.ENCIRCLEMENT,
-            tactic_since_ns=NS, wish=True, position_m=(*uavs[1], 1.0), fuzzy_output=0.9,
-            target_id=1, threat=0.2, importance=0.9, distance_m=1.0,
-            target_position_m=(*target, 0.0), target_velocity_mps=(0.0, 0.0, 0.0),
-            target_stamp_ns=int(round(t_s * NS)), encircling_count=1, capacity=1)
-
     peer_pub = graph.harness.create_publisher(TacticDecision, '/uav1/tactic', TACTIC_QOS)
-    peer_pub.publish(encircler(3.0))
+    peer_pub.publish(_encircler(3.0, uavs[1], target))
     out = []
     for t in (3.5, 4.0, 4.5, 5.0):
         out.append(graph.tick(t, own, tgt)[2])
-        peer_pub.publish(encircler(t))
+        peer_pub.publish(_encircler(t, uavs[1], target))
     assert all(m.target_known and m.wish for m in out[1:]), out
     decided = [(_stamp_s(m.header.stamp), m.tactic) for m in graph.tactics[2]]
     assert all(tactic == TacticDecision.FORMATION for _, tactic in decided), decided
@@ -522,12 +520,7 @@ def test_free_running_respawn_waits_for_the_mission_start_and_the_peers(
     uavs = {1: (19.0, 2.0), 2: (17.6, 2.0)}
     scenario = _scenario(tmp_path, uavs, target, max_encirclers=1)
     clock = graph.harness.get_clock()
-    state = ControllerState(uav_id=2, mode=ControllerState.MODE_FORMATION, blend=0.0)
-    state.header.stamp = clock.now().to_msg()
-    state.header.frame_id = 'world'
-    state_pub = graph.harness.create_publisher(ControllerState, '/uav2/controller_state',
-                                               CONTROLLER_STATE_QOS)
-    state_pub.publish(state)
+    _publish_state(graph, 2, ControllerState.MODE_FORMATION, clock.now().to_msg())
     node = graph.start(2, scenario, rulebase_file, relatch_wait_s=10.0, use_sim_time=False)
     assert graph.spin_until(lambda: node._controller_state is not None)
     peer_pub = None
@@ -537,13 +530,7 @@ def test_free_running_respawn_waits_for_the_mission_start_and_the_peers(
         graph.publish_odom('/target1/odom', now_s, target)
         graph.publish_odom('/uav2/odom', now_s, uavs[2])
         if peer_pub is not None:
-            peer_pub.publish(tactic_decision_msg(
-                stamp_ns=int(round(now_s * NS)), uav_id=1, tactic=TacticDecision.ENCIRCLEMENT,
-                tactic_since_ns=int(round((now_s - 30.0) * NS)), wish=True,
-                position_m=(*uavs[1], 1.0), fuzzy_output=0.9, target_id=1, threat=0.2,
-                importance=0.9, distance_m=1.0, target_position_m=(*target, 0.0),
-                target_velocity_mps=(0.0, 0.0, 0.0), target_stamp_ns=int(round(now_s * NS)),
-                encircling_count=1, capacity=1))
+            peer_pub.publish(_encircler(now_s, uavs[1], target))
 
     graph.spin_until(lambda: False, timeout_s=1.5, every=feed)  # nothing discovered yet
     early = list(graph.tactics[2])
